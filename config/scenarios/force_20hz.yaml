@@ -1,0 +1,15 @@
+# Section 5.1, Fig. 4b: actuation-force tracking, 20 Hz sine, rod fixed mid-stroke.
+plant_sim:
+  ros__parameters:
+    clamp_rod: true
+    clamp_position: 0.0
+    initial_position: 0.0
+reference_generator:
+  ros__parameters:
+    target: force
+    waveform: sine
+    amplitude: 40.0
+    offset: 0.0
+    frequency: 20.0
+    start_time: 0.5
+    duration: 3.0

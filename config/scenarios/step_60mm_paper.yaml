@@ -1,0 +1,20 @@
+# step_60mm with the published law: variant paper, Table 3 gains as printed (gamma2 = gamma3 = 50), u_eq at gamma = 1.
+plant_sim:
+  ros__parameters:
+    initial_position: -0.03
+force_controller:
+  ros__parameters:
+    polytropic_exponent: 1.0
+mrac_controller:
+  ros__parameters:
+    variant: paper
+    gamma2: 50.0
+    gamma3: 50.0
+reference_generator:
+  ros__parameters:
+    waveform: square
+    amplitude: 0.03
+    offset: 0.0
+    frequency: 0.25
+    start_time: 0.5
+    duration: 20.0

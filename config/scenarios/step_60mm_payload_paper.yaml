@@ -1,0 +1,23 @@
+# step_60mm_payload with the published law: variant paper, Table 3 gains as printed, u_eq at gamma = 1.
+plant_sim:
+  ros__parameters:
+    initial_position: -0.03
+    payload_mass: 0.73
+force_controller:
+  ros__parameters:
+    polytropic_exponent: 1.0
+mrac_controller:
+  ros__parameters:
+    variant: paper
+    gamma2: 50.0
+    gamma3: 50.0
+    fcpos_hat0: 4.0
+    fcneg_hat0: 4.0
+reference_generator:
+  ros__parameters:
+    waveform: square
+    amplitude: 0.03
+    offset: 0.0
+    frequency: 0.25
+    start_time: 0.5
+    duration: 20.0

@@ -1,0 +1,220 @@
+"""MRAC position controller: reference model (Eq. 19), desired force (Eq. 20),
+filtered error (Eq. 27) and adaptation law (Eq. 36).
+
+    xm'' + 2 zeta wn xm' + wn^2 xm = wn^2 r                              (19)
+    Fd = M (xm'' + kv e' + kp e) - M g cos(theta)
+         + Fv^ x' + Fcpos^ sat1(x') + Fcneg^ sat2(x')                    (20)
+    e = xm - x,  e1 = e' + eta e                                          (27)
+    d/dt [Fv^, Fcpos^, Fcneg^] = [g1 x', g2 sat1, g3 sat2] e1 / M         (36)
+
+Variants (parameter ``variant``):
+
+- ``paper``: exactly the above. At standstill the measured velocity is zero, so
+  sat1 = sat2 = 0: the friction feed-forward and the adaptation both vanish and
+  only M kp e pushes against static friction; the piston stops wherever
+  M kp |e| falls below the break-away force (about 1 mm of error here).
+- ``extended`` (default) adds, each switchable:
+  * the at-rest remedy: when |x'| < ``rest_velocity``, the friction direction
+    in H (and so in Eq. 20 and Eq. 36) is taken from the error, as a smooth sign
+    sat(e / ``rest_error``), instead of from the (zero or noise-dominated)
+    velocity. At rest the static friction of the plant opposes the net applied
+    force, whose direction is that of e, so this is the regressor the friction
+    really has. The Coulomb estimate of that direction keeps adapting at rest:
+    with e' ~ 0, Eq. 36 then integrates eta*e, which is integral action on the
+    position error that lives in the adaptive parameters, and it stops where
+    the sign of e changes. Optional plain integral action at rest
+    (``rest_integral_gain``) is also there, off by default.
+  * a dead zone on e1 (``e1_dead_zone``): no adaptation on sensor noise;
+  * projection of each estimate onto [fv_min, fv_max] / [fc_min, fc_max];
+  * ``freeze_adaptation`` (and a hold the node uses while its input is stale).
+- ``coulomb_model = symmetric``: one Coulomb parameter Fc^ sgn(x') (adapted with
+  gamma2), the ablation of section 4; it is reported in both fcpos_hat and
+  fcneg_hat.
+"""
+
+import math
+from dataclasses import dataclass
+
+from .errors import NonFiniteInputError
+from .linear import zoh_discretize
+
+
+class ReferenceModel:
+    """Eq. 19, discretised exactly with r held over each step."""
+
+    def __init__(self, omega_n, zeta):
+        self.omega_n = omega_n
+        self.zeta = zeta
+        self._cache = {}
+        self.xm = 0.0
+        self.xm_dot = 0.0
+
+    def reset(self, x0):
+        self.xm = x0
+        self.xm_dot = 0.0
+
+    def set_gains(self, omega_n, zeta):
+        self.omega_n, self.zeta = omega_n, zeta
+        self._cache.clear()
+
+    def accel(self, r):
+        wn = self.omega_n
+        return wn * wn * (r - self.xm) - 2.0 * self.zeta * wn * self.xm_dot
+
+    def jerk(self, r_dot, xm_ddot):
+        wn = self.omega_n
+        return wn * wn * (r_dot - self.xm_dot) - 2.0 * self.zeta * wn * xm_ddot
+
+    def advance(self, r, dt):
+        d = self._cache.get(dt)
+        if d is None:
+            wn, z = self.omega_n, self.zeta
+            d = zoh_discretize([[0.0, 1.0], [-wn * wn, -2.0 * z * wn]], [0.0, wn * wn], dt)
+            self._cache[dt] = d
+        (p11, p12, p21, p22), (g1, g2) = d
+        xm, xmd = self.xm, self.xm_dot
+        self.xm = p11 * xm + p12 * xmd + g1 * r
+        self.xm_dot = p21 * xm + p22 * xmd + g2 * r
+
+
+@dataclass
+class MracOutput:
+    fd: float
+    fd_dot: float
+    xm: float
+    xm_dot: float
+    xm_ddot: float
+    e: float
+    e_dot: float
+    e1: float
+    fv_hat: float
+    fcpos_hat: float
+    fcneg_hat: float
+
+
+def _sat(z):
+    return -1.0 if z < -1.0 else 1.0 if z > 1.0 else z
+
+
+class MracController:
+    """Eq. 19-20, 27, 35-36 with the variants above; parameters from mrac_controller."""
+
+    def __init__(self, params):
+        self.params = dict(params)
+        self.model = ReferenceModel(params['omega_n'], params['zeta'])
+        self.hold = False  # set by the node while its state input is stale
+        self.reset()
+
+    def set_params(self, changes):
+        self.params.update(changes)
+        if 'omega_n' in changes or 'zeta' in changes:
+            self.model.set_gains(self.params['omega_n'], self.params['zeta'])
+
+    def reset(self):
+        self.reset_estimates()
+        self.started = False
+        self.integral = 0.0
+        self.last = None
+
+    def reset_estimates(self):
+        p = self.params
+        self.fv_hat = p['fv_hat0']
+        self.fcpos_hat = p['fcpos_hat0']
+        self.fcneg_hat = p['fcneg_hat0'] if p['coulomb_model'] == 'asymmetric' else p['fcpos_hat0']
+
+    def regressor(self, xdot, e):
+        """(sat1, sat2) of H for this step: from the velocity, or at rest from e (extended)."""
+        p = self.params
+        if p['variant'] == 'extended' and abs(xdot) < p['rest_velocity']:
+            s = _sat(e / p['rest_error'])
+            return max(s, 0.0), min(s, 0.0)
+        return (1.0 if xdot > 0.0 else 0.0), (-1.0 if xdot < 0.0 else 0.0)
+
+    def step(self, dt, x, xdot, xddot, r, r_dot=0.0):
+        """One control step of length dt (the time since the previous step).
+
+        dt == 0 returns the previous output; dt < 0 raises; a non-finite input
+        raises NonFiniteInputError and leaves the state unchanged.
+        """
+        if dt < 0.0:
+            raise ValueError(f'dt must be >= 0, got {dt!r}')
+        for name, value in (('x', x), ('xdot', xdot), ('xddot', xddot), ('r', r), ('r_dot', r_dot)):
+            if not math.isfinite(value):
+                raise NonFiniteInputError(f'MRAC input {name} is not finite: {value!r}')
+        if dt == 0.0 and self.last is not None:
+            return self.last
+        p = self.params
+        m = self.model
+        if not self.started:
+            m.reset(r)
+            self.started = True
+        elif dt > 0.0:
+            m.advance(self._r_prev, dt)
+        self._r_prev = r
+        mass = p['mass']
+        xm, xmd = m.xm, m.xm_dot
+        xmdd = m.accel(r)
+        e = xm - x
+        ed = xmd - xdot
+        e1 = ed + p['eta'] * e
+        s1, s2 = self.regressor(xdot, e)
+        at_rest = p['variant'] == 'extended' and abs(xdot) < p['rest_velocity']
+        symmetric = p['coulomb_model'] == 'symmetric'
+        if symmetric:
+            friction = self.fv_hat * xdot + self.fcpos_hat * (s1 + s2)
+        else:
+            friction = self.fv_hat * xdot + self.fcpos_hat * s1 + self.fcneg_hat * s2
+        extended = p['variant'] == 'extended'
+        if extended:
+            self._integrate_at_rest(dt, xdot, xmd, e)
+        fd = (mass * (xmdd + p['kv'] * ed + p['kp'] * e)
+              - mass * p['gravity'] * math.cos(p['theta']) + friction + self.integral)
+        jerk = m.jerk(r_dot, xmdd)
+        fd_dot = mass * (jerk + p['kv'] * (xmdd - xddot) + p['kp'] * ed) + self.fv_hat * xddot
+        out = MracOutput(fd, fd_dot, xm, xmd, xmdd, e, ed, e1,
+                         self.fv_hat, self.fcpos_hat,
+                         self.fcpos_hat if symmetric else self.fcneg_hat)
+        if at_rest and not p['adapt_at_rest']:
+            s1 = s2 = 0.0
+        self._adapt(dt, xdot, s1, s2, e, e1, symmetric, extended)
+        self.last = out
+        return out
+
+    def _integrate_at_rest(self, dt, xdot, xm_dot, e):
+        """Extended: integral action on e while the model and the piston are at rest.
+
+        It supplies what static friction needs beyond the Coulomb feed-forward
+        (the Stribeck excess, an unmodelled offset) so that the piston breaks
+        away from a small error instead of sticking at M kp |e| < F_static. It
+        starts from zero at every new move (the model moving), so it never
+        fights the adaptive feed-forward during motion, and is clamped to
+        +-rest_integral_limit (anti-windup).
+        """
+        p = self.params
+        vr = p['rest_velocity']
+        if abs(xm_dot) >= vr:
+            self.integral = 0.0
+        elif abs(xdot) < vr and p['rest_integral_gain'] > 0.0:
+            if e * self.integral < 0.0 and p['rest_integral_reset']:
+                # the piston crossed the target: a wound-up integral would push it
+                # on and start a stick-slip hunt; restart from zero (Clegg-style reset)
+                self.integral = 0.0
+            lim = p['rest_integral_limit']
+            self.integral = min(max(self.integral + p['rest_integral_gain'] * e * dt, -lim), lim)
+
+    def _adapt(self, dt, xdot, s1, s2, e, e1, symmetric, extended):
+        p = self.params
+        if extended and (self.hold or p['freeze_adaptation'] or abs(e1) < p['e1_dead_zone']
+                         or abs(e) > p['adapt_error_max']):
+            return
+        k = dt * e1 / p['mass']
+        self.fv_hat += p['gamma1'] * xdot * k
+        if symmetric:
+            self.fcpos_hat += p['gamma2'] * (s1 + s2) * k
+        else:
+            self.fcpos_hat += p['gamma2'] * s1 * k
+            self.fcneg_hat += p['gamma3'] * s2 * k
+        if extended and p['projection']:
+            self.fv_hat = min(max(self.fv_hat, p['fv_min']), p['fv_max'])
+            self.fcpos_hat = min(max(self.fcpos_hat, p['fc_min']), p['fc_max'])
+            self.fcneg_hat = min(max(self.fcneg_hat, p['fc_min']), p['fc_max'])

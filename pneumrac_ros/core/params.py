@@ -1,0 +1,420 @@
+"""Parameter schema of every node, and the ROS 2 params-file reader.
+
+One declarative table per node. The ROS nodes turn each entry into a
+``ParameterDescriptor`` (description with units, range, read-only flag); the
+offline runner and the CLI validate params files against the same table, so a
+file that the offline runner accepts is one the nodes accept, and the other way
+round.
+
+Names follow the paper's symbols in snake_case and SI units (design.md 4).
+Every value's source or reasoning is in its description, and the long form is
+in config/paper.yaml.
+"""
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import yaml
+
+from .errors import ParameterError, ScenarioError
+
+KPA = 1e3
+MM = 1e-3
+MM2 = 1e-6
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter: name, default, description (with unit), constraints.
+
+    ``kind`` is 'double', 'integer', 'bool' or 'string'. ``lo``/``hi`` bound
+    numbers (inclusive unless ``lo_open``/``hi_open``); ``choices`` bounds strings.
+    ``read_only`` parameters are structural: set at start-up, not live.
+    """
+    name: str
+    default: object
+    description: str
+    unit: str = ''
+    lo: float = None
+    hi: float = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple = ()
+    read_only: bool = False
+    kind: str = field(default='')
+
+    def __post_init__(self):
+        if not self.kind:
+            d = self.default
+            kind = ('bool' if isinstance(d, bool) else 'integer' if isinstance(d, int)
+                    else 'double' if isinstance(d, float) else 'string')
+            object.__setattr__(self, 'kind', kind)
+
+    def rule(self):
+        """The constraint, in words, for error messages and descriptors."""
+        if self.choices:
+            return 'one of ' + ', '.join(repr(c) for c in self.choices)
+        if self.kind in ('double', 'integer'):
+            parts = []
+            if self.lo is not None:
+                parts.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
+            if self.hi is not None:
+                parts.append(f"{'<' if self.hi_open else '<='} {self.hi:g}")
+            return ('must be ' + ' and '.join(parts)) if parts else 'any finite number'
+        return f'a {self.kind}'
+
+    def coerce(self, value, source=''):
+        """Return ``value`` converted to this parameter's type, or raise ParameterError.
+
+        An integer given for a double is accepted as that number (a user types
+        ``ros2 param set /mrac_controller kp 4000``); a bool is never a number.
+        """
+        k = self.kind
+        if k == 'double':
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParameterError(self.name, f'expected a floating-point number, got {value!r}', source)
+            value = float(value)
+            if not math.isfinite(value):
+                raise ParameterError(self.name, f'must be finite, got {value!r}', source)
+        elif k == 'integer':
+            if isinstance(value, bool) or not isinstance(value, int):
+                if isinstance(value, float) and value.is_integer():
+                    value = int(value)
+                else:
+                    raise ParameterError(self.name, f'expected an integer, got {value!r}', source)
+        elif k == 'bool':
+            if not isinstance(value, bool):
+                raise ParameterError(self.name, f'expected true or false, got {value!r}', source)
+        elif k == 'string':
+            if not isinstance(value, str):
+                raise ParameterError(self.name, f'expected a string, got {value!r}', source)
+        if self.choices and value not in self.choices:
+            raise ParameterError(self.name, f'{value!r} is not {self.rule()}', source)
+        if k in ('double', 'integer'):
+            bad = ((self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo))
+                   or (self.hi is not None and (value >= self.hi if self.hi_open else value > self.hi)))
+            if bad:
+                raise ParameterError(self.name, f'{value!r} out of range: {self.rule()}', source)
+        return value
+
+
+def _p(name, default, description, unit='', **kw):
+    return Param(name, default, description, unit, **kw)
+
+
+# --- the physical model shared by the true plant and the force controller's model.
+# The force controller carries its own copy (its model of the plant), so a user can
+# study model mismatch by changing one node's values and not the other's.
+def _gas_and_geometry():
+    return [
+        _p('supply_pressure', 652.2 * KPA, 'Supply pressure P_s (Table 1)', 'Pa', lo=0.0, lo_open=True),
+        _p('atmospheric_pressure', 101.0 * KPA, 'Atmospheric pressure P_atm (Table 1)', 'Pa',
+           lo=0.0, lo_open=True),
+        _p('temperature', 300.0, 'Air temperature T (Table 1)', 'K', lo=0.0, lo_open=True),
+        _p('gas_constant', 287.0, 'Specific gas constant R (Table 1)', 'J/kg/K', lo=0.0, lo_open=True),
+        _p('specific_heat_ratio', 1.4, 'Ratio of specific heats k (Table 1), used by Eq. 11-12', '',
+           lo=1.0, lo_open=True, hi=2.0),
+        _p('discharge_coeff', 0.2939, 'Valve discharge coefficient C_f (Table 1)', '',
+           lo=0.0, lo_open=True, hi=1.0),
+        _p('critical_pressure_ratio', 0.528, 'Choked/unchoked boundary C_r (Table 1)', '',
+           lo=0.0, lo_open=True, hi=1.0, hi_open=True),
+        _p('area_a', 402.12 * MM2, 'Piston area A_a, cap side (Table 1; SLT-16: 2 x 16 mm pistons)', 'm^2',
+           lo=0.0, lo_open=True),
+        _p('area_b', 345.58 * MM2, 'Piston area A_b, rod side (Table 1; 2 x 6 mm rods)', 'm^2',
+           lo=0.0, lo_open=True),
+        _p('stroke', 0.1, 'Cylinder stroke L (SLT-16-100); x = 0 at mid-stroke', 'm', lo=0.0, lo_open=True),
+        _p('dead_volume_a', 5.0e-6,
+           'Dead volume of chamber a: cylinder end cap, port and ~0.3 m of 4 mm tube (PUN-4, 2.6 mm bore)',
+           'm^3', lo=0.0, lo_open=True),
+        _p('dead_volume_b', 5.0e-6, 'Dead volume of chamber b (same tubing as a)', 'm^3', lo=0.0, lo_open=True),
+        _p('valve_max_area', 5.66 * MM2,
+           'Orifice area at full spool travel: MPYE-5-M5-010-B 100 l/min (ANR) at 6 -> 5 bar gauge, '
+           'with C_f folded in by Eq. 11', 'm^2', lo=0.0, lo_open=True),
+        _p('valve_dead_band', 0.01,
+           'Spool dead band (overlap) as a fraction of spool travel; the MPYE has a small overlap', '',
+           lo=0.0, hi=0.5),
+    ]
+
+
+PLANT_PARAMS = [
+    _p('mode', 'lockstep', 'Timing: lockstep (the plant owns sim time and steps when the valve '
+       'command stamped k arrives) or realtime (wall-clock timer at rate_hz)', '',
+       choices=('lockstep', 'realtime'), read_only=True),
+    _p('rate_hz', 1000.0, 'Control and sensor sampling rate', 'Hz', lo=10.0, hi=20000.0, read_only=True),
+    _p('physics_substeps', 10, 'Integrator substeps per control period (10 -> 10 kHz physics)', '',
+       lo=1, hi=100, read_only=True),
+    _p('lockstep_timeout_s', 1.0, 'Lockstep: wall time to wait for the valve command of a step '
+       'before holding the last one (counted, logged)', 's', lo=0.0, lo_open=True),
+    _p('start_timeout_s', 10.0, 'Wall time to wait for peers to connect before stepping anyway', 's', lo=0.0),
+    _p('clock_decimation', 10, 'Publish /clock every N steps (1 = every step); the loop itself '
+       'uses the sample time in element 0', '', lo=1, hi=100000, read_only=True),
+    _p('publish_truth', True, 'Publish the noise-free plant state on /pneumrac/plant/truth', '',
+       read_only=True),
+    *_gas_and_geometry(),
+    _p('polytropic_exponent', 1.2, 'Polytropic exponent gamma of Eq. 7 for the true chambers '
+       '(between isothermal 1.0 and adiabatic 1.4; Richer and Hurmuzlu 2000)', '', lo=1.0, hi=1.67),
+    _p('valve_bandwidth_hz', 110.0, 'Spool natural frequency (MPYE-5-M5: about 100-125 Hz cut-off)', 'Hz',
+       lo=1.0),
+    _p('valve_damping', 0.7, 'Spool damping ratio (second-order spool; ~2 ms equivalent lag)', '',
+       lo=0.05, hi=5.0),
+    _p('moving_mass', 1.05, 'Moving mass: 0.67 kg slide + 0.38 kg payload (section 5.2)', 'kg',
+       lo=0.0, lo_open=True),
+    _p('payload_mass', 0.0, 'Extra mass grasped at payload_time (section 5.3: 0.73 kg)', 'kg', lo=0.0),
+    _p('payload_time', 0.0, 'Sample time at which payload_mass is added', 's', lo=0.0),
+    _p('theta', 0.0, 'Inclination from vertical; gravity acts along +x at theta = 0 (Eq. 18)', 'rad',
+       lo=-math.pi, hi=math.pi),
+    _p('gravity', 9.81, 'Gravitational acceleration', 'm/s^2', lo=0.0),
+    _p('coulomb_pos', 3.6, 'True Coulomb friction, positive motion (seals; asymmetric)', 'N', lo=0.0),
+    _p('coulomb_neg', 3.0, 'True Coulomb friction, negative motion', 'N', lo=0.0),
+    _p('stribeck_force', 1.2, 'True Stribeck friction magnitude F_s of Eq. 1', 'N', lo=0.0),
+    _p('stribeck_velocity', 0.005, 'Stribeck characteristic velocity v_s of Eq. 1', 'm/s',
+       lo=0.0, lo_open=True),
+    _p('viscous_friction', 20.0, 'True viscous friction F_v of Eq. 1', 'N*s/m', lo=0.0),
+    _p('initial_position', 0.0, 'Piston position at t = 0 (x = 0 mid-stroke)', 'm', lo=-0.05, hi=0.05),
+    _p('initial_pressure_b', 350.0 * KPA, 'Chamber b pressure at t = 0; chamber a starts at the value '
+       'that balances gravity', 'Pa', lo=0.0, lo_open=True),
+    _p('clamp_rod', False, 'Hold the rod fixed at clamp_position (force-tracking experiment)', ''),
+    _p('clamp_position', 0.0, 'Clamped rod position', 'm', lo=-0.05, hi=0.05),
+    _p('sensor_noise', True, 'Master switch of every sensor noise source', ''),
+    _p('noise_seed', 1, 'Seed of the sensor noise generator (a seed makes a run reproducible)', '', lo=0),
+    _p('position_noise_std', 3.0e-6, 'White noise of the potentiometer reading (1 sigma)', 'm', lo=0.0),
+    _p('mains_noise_60hz', 2.0e-5, 'Amplitude of the 60 Hz mains pick-up on the position signal '
+       '(section 5.2 spectrum)', 'm', lo=0.0),
+    _p('mains_noise_180hz', 8.0e-6, 'Amplitude of the 180 Hz mains harmonic on the position signal', 'm',
+       lo=0.0),
+    _p('position_quantization', 3.05e-6, 'Position ADC step: Midori LP-100F 100 mm on 10 V, '
+       'PCI-6031E 16 bit on +-10 V', 'm', lo=0.0),
+    _p('pressure_noise_std', 300.0, 'White noise of the pressure transducers (SDE-16-10V)', 'Pa', lo=0.0),
+    _p('pressure_quantization', 30.5, 'Pressure ADC step: 10 bar on 10 V, 16 bit on +-10 V', 'Pa', lo=0.0),
+    _p('velocity_filter_hz', 33.0, 'Analog differentiating filter roll-off (section 5)', 'Hz', lo=0.1),
+    _p('acceleration_filter_hz', 30.0, 'Digital differentiating filter roll-off (section 5)', 'Hz', lo=0.1),
+]
+
+FORCE_PARAMS = [
+    _p('kappa', 4.3 * MM2, 'Sliding-mode robustness gain kappa (Table 2, read as 4.3 mm^2)', 'm^2', lo=0.0),
+    _p('phi', 26.0, 'Boundary-layer thickness phi (Table 2: 26000 mN)', 'N', lo=0.0, lo_open=True),
+    *_gas_and_geometry(),
+    _p('polytropic_exponent', 1.0, 'Polytropic exponent gamma kept in u_eq (the paper derives '
+       'Eq. 15-16 with gamma = 1)', '', lo=1.0, hi=1.67),
+    _p('watchdog_s', 0.1, 'State older than this (wall time) commands the valve null (5 V)', 's',
+       lo=0.0, lo_open=True),
+]
+
+MRAC_PARAMS = [
+    _p('variant', 'extended', "'paper': Eq. 20 and 36 exactly as published; 'extended': plus "
+       'projection, e1 dead zone, freeze and the at-rest remedy (README)', '',
+       choices=('paper', 'extended')),
+    _p('coulomb_model', 'asymmetric', "'asymmetric' (F_cpos, F_cneg) or 'symmetric' (one Coulomb "
+       'parameter, the ablation of section 4)', '', choices=('asymmetric', 'symmetric')),
+    _p('omega_n', 40.0, 'Reference model natural frequency (Table 3)', 'rad/s', lo=0.0, lo_open=True),
+    _p('zeta', 1.0, 'Reference model damping ratio (Table 3)', '', lo=0.0, lo_open=True),
+    _p('kv', 200.0, 'Tracking damping gain k_v (Table 3)', 'rad/s', lo=0.0, lo_open=True),
+    _p('kp', 4000.0, 'Tracking stiffness gain k_p (Table 3)', 'rad/s^2', lo=0.0, lo_open=True),
+    _p('eta', 30.0, 'Error-filter zero: e1 = de/dt + eta*e; SPR needs 0 < eta < kv (Table 3)', 'rad/s',
+       lo=0.0, lo_open=True),
+    _p('gamma1', 1.0e4, 'Adaptation gain of F_v (Table 3: 0.01 in mm, mN units)', 'kg^2/m^2', lo=0.0),
+    _p('gamma2', 50.0, 'Adaptation gain of F_cpos (Table 3)', 'kg^2/s^2', lo=0.0),
+    _p('gamma3', 50.0, 'Adaptation gain of F_cneg (Table 3)', 'kg^2/s^2', lo=0.0),
+    _p('mass', 1.05, 'Modelled moving mass M of Eq. 20', 'kg', lo=0.0, lo_open=True),
+    _p('theta', 0.0, 'Modelled inclination from vertical of Eq. 20', 'rad', lo=-math.pi, hi=math.pi),
+    _p('gravity', 9.81, 'Gravitational acceleration of Eq. 20', 'm/s^2', lo=0.0),
+    _p('fv_hat0', 0.0, 'Initial (and reset) viscous estimate', 'N*s/m'),
+    _p('fcpos_hat0', 0.0, 'Initial (and reset) positive Coulomb estimate', 'N'),
+    _p('fcneg_hat0', 0.0, 'Initial (and reset) negative Coulomb estimate', 'N'),
+    _p('freeze_adaptation', False, 'Extended: hold the estimates (adaptation off)', ''),
+    _p('projection', True, 'Extended: project the estimates onto [*_min, *_max]', ''),
+    _p('fv_min', 0.0, 'Extended: lower bound of the viscous estimate', 'N*s/m'),
+    _p('fv_max', 200.0, 'Extended: upper bound of the viscous estimate', 'N*s/m'),
+    _p('fc_min', -40.0, 'Extended: lower bound of the Coulomb estimates (negative values carry '
+       'an unmodelled gravity offset, section 5.3)', 'N'),
+    _p('fc_max', 40.0, 'Extended: upper bound of the Coulomb estimates', 'N'),
+    _p('e1_dead_zone', 2.0e-4, 'Extended: no adaptation while |e1| is below this (sensor noise)', 'm/s',
+       lo=0.0),
+    _p('adapt_error_max', 0.002, 'Extended: no adaptation while |e| exceeds this: a large model-following '
+       'error during a fast transient comes from the flow-limited valve, not from friction', 'm',
+       lo=0.0, lo_open=True),
+    _p('rest_velocity', 0.01, 'Extended: |measured velocity| below this counts as at rest', 'm/s', lo=0.0),
+    _p('rest_error', 5.0e-4, 'Extended: at rest, the friction direction is taken from e beyond this '
+       'error (smooth sign, width rest_error)', 'm', lo=0.0, lo_open=True),
+    _p('adapt_at_rest', False, 'Extended: keep adapting the Coulomb estimate of the error direction at '
+       'rest (false: estimates learn during motion only, as in the paper)', ''),
+    _p('rest_integral_gain', 100000.0, 'Extended: integral action on e while the model and the piston are '
+       'at rest (reset at every new move)', 'N/(m*s)', lo=0.0),
+    _p('rest_integral_reset', False, 'Extended: restart the at-rest integral from zero when e changes '
+       'sign (prevents stick-slip hunting)', ''),
+    _p('rest_integral_limit', 20.0, 'Extended: clamp of the at-rest integral (anti-windup)', 'N', lo=0.0),
+    _p('watchdog_s', 0.1, 'State older than this (wall time) freezes adaptation', 's', lo=0.0, lo_open=True),
+]
+
+REFERENCE_PARAMS = [
+    _p('waveform', 'step', 'step (one step at start_time), square, sine, ramp, chirp, constant or file',
+       '', choices=('step', 'square', 'sine', 'ramp', 'chirp', 'constant', 'file')),
+    _p('target', 'position', "'position' publishes r on /pneumrac/reference; 'force' publishes a force "
+       'trajectory fd on /pneumrac/force_cmd (rod clamped, no MRAC)', '',
+       choices=('position', 'force'), read_only=True),
+    _p('amplitude', 0.03, 'Half the peak-to-peak swing (0.03 m: -30 <-> +30 mm; in N for force)',
+       'm or N', lo=0.0),
+    _p('offset', 0.0, 'Centre of the swing', 'm or N'),
+    _p('frequency', 0.25, 'Sine/square frequency (square: 0.25 Hz = 2 s per level)', 'Hz', lo=0.0),
+    _p('start_time', 0.5, 'The waveform starts here; before it the reference holds its initial level',
+       's', lo=0.0),
+    _p('ramp_rate', 0.02, 'Ramp slope (the ramp stops at offset + amplitude)', 'm/s or N/s'),
+    _p('chirp_f0', 0.1, 'Chirp start frequency', 'Hz', lo=0.0),
+    _p('chirp_f1', 2.0, 'Chirp end frequency', 'Hz', lo=0.0),
+    _p('chirp_duration', 20.0, 'Chirp sweep time', 's', lo=0.0, lo_open=True),
+    _p('file', '', 'CSV file of t,value rows (waveform file); linear interpolation, held at the ends', ''),
+    _p('duration', 10.0, 'Length of the experiment in sample time; 0 = endless', 's', lo=0.0),
+]
+
+NODE_PARAMS = {
+    'plant_sim': PLANT_PARAMS,
+    'force_controller': FORCE_PARAMS,
+    'mrac_controller': MRAC_PARAMS,
+    'reference_generator': REFERENCE_PARAMS,
+}
+
+SCHEMA = {node: {p.name: p for p in params} for node, params in NODE_PARAMS.items()}
+
+
+def defaults(node):
+    """Default values of ``node``'s parameters, as a dict."""
+    return {p.name: p.default for p in NODE_PARAMS[node]}
+
+
+def cross_check(node, values, source=''):
+    """Conditions between parameters of one node (beyond each one's own range).
+
+    Raises ParameterError naming the parameter and the rule.
+    """
+    if node == 'mrac_controller':
+        if not values['eta'] < values['kv']:
+            raise ParameterError('eta', f"must satisfy 0 < eta < kv for the strictly-positive-real "
+                                 f"condition of Eq. 27 (eta={values['eta']:g}, kv={values['kv']:g})", source)
+        if values['fv_min'] > values['fv_max']:
+            raise ParameterError('fv_min', 'must be <= fv_max', source)
+        if values['fc_min'] > values['fc_max']:
+            raise ParameterError('fc_min', 'must be <= fc_max', source)
+    if node in ('plant_sim', 'force_controller'):
+        if not values['area_b'] < values['area_a']:
+            raise ParameterError('area_b', 'must be smaller than area_a (single-rod cylinder, A_r > 0)',
+                                 source)
+        if not values['atmospheric_pressure'] < values['supply_pressure']:
+            raise ParameterError('supply_pressure', 'must exceed atmospheric_pressure', source)
+    if node == 'reference_generator':
+        if values['waveform'] == 'file' and not values['file']:
+            raise ParameterError('file', "waveform 'file' needs a CSV path in 'file'", source)
+
+
+def validate(node, values, source=''):
+    """Coerce and check a full set of ``node`` parameters; returns a new dict."""
+    schema = SCHEMA[node]
+    out = {}
+    for name, value in values.items():
+        if name not in schema:
+            raise ParameterError(name, f'unknown parameter of {node}', source)
+        out[name] = schema[name].coerce(value, source)
+    cross_check(node, out, source)
+    return out
+
+
+# ----------------------------------------------------------------------------- params files
+
+def _read_yaml(path):
+    try:
+        with open(path, encoding='utf-8') as f:
+            doc = yaml.safe_load(f)
+    except FileNotFoundError:
+        raise ScenarioError(f'{path}: no such file') from None
+    except IsADirectoryError:
+        raise ScenarioError(f'{path}: is a folder, expected a ROS 2 params file') from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' (line {mark.line + 1})' if mark else ''
+        raise ScenarioError(f'{path}: not valid YAML{where}') from None
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        raise ScenarioError(f'{path}: expected a mapping of node names to ros__parameters')
+    return doc
+
+
+def read_params_file(path):
+    """Parse one ROS 2 params file into ``{node: {name: value}}`` (unvalidated).
+
+    Accepts ``node:``, ``/node:`` and the ``/**`` wildcard (applied to every node
+    that declares the parameter).
+    """
+    doc = _read_yaml(path)
+    out = {}
+    for key, body in doc.items():
+        node = str(key).lstrip('/')
+        if not isinstance(body, dict) or set(body) != {'ros__parameters'}:
+            raise ScenarioError(f"{path}: '{key}' must hold exactly one key, ros__parameters")
+        params = body['ros__parameters'] or {}
+        if not isinstance(params, dict):
+            raise ScenarioError(f"{path}: '{key}.ros__parameters' must be a mapping")
+        if node != '**' and node not in NODE_PARAMS:
+            raise ScenarioError(f"{path}: unknown node '{key}' (known: {', '.join(NODE_PARAMS)})")
+        out.setdefault(node, {}).update(params)
+    return out
+
+
+def load_params(paths):
+    """Defaults overlaid by each params file in order; validated. ``{node: {name: value}}``."""
+    result = {node: defaults(node) for node in NODE_PARAMS}
+    for path in paths:
+        for node, values in read_params_file(path).items():
+            targets = NODE_PARAMS if node == '**' else (node,)
+            for target in targets:
+                schema = SCHEMA[target]
+                for name, value in values.items():
+                    if name not in schema:
+                        if node == '**':
+                            continue
+                        raise ParameterError(f'{node}.{name}', f'unknown parameter of {node}', path)
+                    result[target][name] = schema[name].coerce(value, f'{path}: {target}')
+    for node, values in result.items():
+        cross_check(node, values, ' '.join(str(p) for p in paths))
+    return result
+
+
+def package_share():
+    """Folder holding config/ and launch/: the source tree, or share/pneumrac_ros when installed."""
+    here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    if os.path.isdir(os.path.join(here, 'config')):
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return get_package_share_directory('pneumrac_ros')
+    except (ImportError, LookupError):
+        import sys
+        share = os.path.join(sys.prefix, 'share', 'pneumrac_ros')
+        if os.path.isdir(share):
+            return share
+    raise ScenarioError('cannot find the pneumrac_ros config folder (source tree or share/pneumrac_ros)')
+
+
+def config_path(*parts):
+    return os.path.join(package_share(), 'config', *parts)
+
+
+def scenario_path(name_or_path):
+    """A scenario name from config/scenarios/, or a path to a params file."""
+    if os.sep in name_or_path or name_or_path.endswith(('.yaml', '.yml')):
+        if not os.path.isfile(name_or_path):
+            raise ScenarioError(f'{name_or_path}: no such scenario file')
+        return name_or_path
+    path = config_path('scenarios', name_or_path + '.yaml')
+    if not os.path.isfile(path):
+        names = sorted(f[:-5] for f in os.listdir(config_path('scenarios')) if f.endswith('.yaml'))
+        raise ScenarioError(f"unknown scenario '{name_or_path}' (known: {', '.join(names)})")
+    return path
+
+
+def scenario_params(scenario=None, params_file=None):
+    """The validated parameters of a run: paper.yaml (or ``params_file``) overlaid by the scenario."""
+    files = [params_file or config_path('paper.yaml')]
+    if scenario:
+        files.append(scenario_path(scenario))
+    return load_params(files), files

@@ -1,0 +1,95 @@
+"""Offline closed loop: plant + force controller + MRAC + reference in one process.
+
+Runs the same core objects, in the same order and on the same sample times, as
+the ROS nodes do in lockstep mode, so the two agree to numerical precision:
+
+    step k:  state_k    = plant's measurement at t_k
+             ref_k      = reference(t_k)
+             force_cmd_k = mrac.step(state_k, ref_k)          (or the force reference)
+             valve_k    = force_controller.step(state_k, force_cmd_k)
+             plant.advance(valve_k.voltage)  -> state_{k+1}
+
+The result is a dict of arrays keyed by topic, with the field layouts of
+``contract.FIELDS``; ``pneumrac_ros.bags.write_arrays`` turns it into a bag.
+"""
+
+import numpy as np
+
+from .. import contract as c
+from .mrac import MracController
+from .plant import Plant
+from .reference import Reference
+from .smc import ForceController
+
+
+class Loop:
+    """The four core objects of one experiment, built from validated parameters."""
+
+    def __init__(self, params):
+        self.params = params
+        self.plant = Plant(params['plant_sim'])
+        self.force = ForceController(params['force_controller'])
+        self.mrac = MracController(params['mrac_controller'])
+        self.reference = Reference(params['reference_generator'])
+        self.force_target = params['reference_generator']['target'] == 'force'
+        self.dt = self.plant.dt
+
+    def duration(self, override=None):
+        d = override if override is not None else self.params['reference_generator']['duration']
+        if d <= 0.0:
+            raise ValueError('an offline run needs a finite duration (reference_generator.duration > 0 '
+                             'or --duration)')
+        return d
+
+
+def run(params, duration=None, topics=None):
+    """Run one experiment; returns {topic: ndarray(n, nfields)}.
+
+    ``topics`` limits what is kept (default: every topic of the contract).
+    """
+    loop = Loop(params)
+    n = int(round(loop.duration(duration) / loop.dt)) + 1
+    keep = set(topics or c.TOPICS)
+    if loop.force_target:
+        keep.discard(c.REFERENCE)
+        keep.discard(c.MRAC_STATE)
+    if not params['plant_sim']['publish_truth']:
+        keep.discard(c.PLANT_TRUTH)
+    out = {t: np.empty((n, len(c.FIELDS[t]))) for t in keep}
+    plant, force, mrac, ref = loop.plant, loop.force, loop.mrac, loop.reference
+    dt = loop.dt
+    rows_state = out.get(c.STATE)
+    rows_ref = out.get(c.REFERENCE)
+    rows_fcmd = out.get(c.FORCE_CMD)
+    rows_valve = out.get(c.VALVE_CMD)
+    rows_mrac = out.get(c.MRAC_STATE)
+    rows_fs = out.get(c.FORCE_STATE)
+    rows_truth = out.get(c.PLANT_TRUTH)
+    state = plant.measured
+    for k in range(n):
+        t, x, xdot, xddot, pa, pb = state
+        r, r_dot = ref(t)
+        if loop.force_target:
+            fd, fd_dot = r, r_dot
+        else:
+            mo = mrac.step(dt if k else 0.0, x, xdot, xddot, r, r_dot)
+            fd, fd_dot = mo.fd, mo.fd_dot
+            if rows_ref is not None:
+                rows_ref[k] = (t, r)
+            if rows_mrac is not None:
+                rows_mrac[k] = (t, mo.xm, mo.xm_dot, mo.xm_ddot, mo.e, mo.e_dot, mo.e1,
+                                mo.fv_hat, mo.fcpos_hat, mo.fcneg_hat)
+        fo = force.step(pa, pb, x, xdot, fd, fd_dot)
+        if rows_state is not None:
+            rows_state[k] = state
+        if rows_fcmd is not None:
+            rows_fcmd[k] = (t, fd, fd_dot)
+        if rows_valve is not None:
+            rows_valve[k] = (t, fo.u_sat, fo.voltage)
+        if rows_fs is not None:
+            rows_fs[k] = (t, fo.f_act, fd, fo.e_f, fo.u_eq, fo.u)
+        if rows_truth is not None:
+            rows_truth[k] = plant.truth()
+        if k + 1 < n:
+            state = plant.advance(fo.voltage)
+    return out
