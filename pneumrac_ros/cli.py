@@ -124,6 +124,9 @@ def build_parser():
     p = sub.add_parser('scenarios', help='list the scenarios in config/scenarios/')
     p.set_defaults(func=cmd_scenarios)
 
+    from .analysis import commands as analysis_commands
+    analysis_commands.register(sub)
+
     # listed for --help; handled by EXTERNAL below, which owns its arguments
     sub.add_parser('bringup', help='run all nodes in one process on ROS 2 (see: pneumrac bringup --help)')
     return parser

@@ -1,0 +1,249 @@
+"""The sliding-mode force law and the MRAC against the paper's equations."""
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from pneumrac_ros.core import params as P
+from pneumrac_ros.core.errors import NonFiniteInputError
+from pneumrac_ros.core.linear import expm, zoh_discretize
+from pneumrac_ros.core.mrac import MracController, ReferenceModel
+from pneumrac_ros.core.plant import Plant, dynamics
+from pneumrac_ros.core.smc import ForceController
+
+
+def force_params(**over):
+    p = P.defaults('force_controller')
+    p.update(over)
+    return p
+
+
+def mrac_params(**over):
+    p = P.defaults('mrac_controller')
+    p.update(over)
+    return p
+
+
+def plant_params(**over):
+    p = P.defaults('plant_sim')
+    p.update(sensor_noise=False)
+    p.update(over)
+    return p
+
+
+def test_expm_and_zoh_against_closed_forms():
+    a = np.array([[0.0, 1.0], [-4.0, -1.0]])
+    # expm of a diagonalisable matrix through its eigen-decomposition
+    w, v = np.linalg.eig(a * 0.3)
+    assert_allclose(expm(a * 0.3), (v @ np.diag(np.exp(w)) @ np.linalg.inv(v)).real, atol=1e-12)
+    # first-order lag x' = -x + u: Phi = e^-dt, Gamma = 1 - e^-dt
+    phi, gamma = zoh_discretize([[-1.0]], [1.0], 0.1)
+    assert_allclose(phi[0], math.exp(-0.1), rtol=1e-12)
+    assert_allclose(gamma[0], 1 - math.exp(-0.1), rtol=1e-12)
+
+
+@pytest.mark.parametrize('state', [
+    (0.0, 0.0, 400e3, 300e3, 30.0),     # piston still, force rising (u > 0 branch)
+    (0.01, 0.15, 380e3, 420e3, -60.0),  # moving, force falling (u < 0 branch)
+    (-0.02, -0.3, 300e3, 250e3, 10.0),
+])
+def test_equivalent_control_makes_ds_dt_zero(state):
+    """Eq. 16 (with gamma) solves ds/dt = 0 of Eq. 15: check with the plant's own Eq. 7."""
+    x, xdot, pa, pb, fd_dot = state
+    gamma = 1.2
+    fc = ForceController(force_params(polytropic_exponent=gamma))
+    pp = plant_params(polytropic_exponent=gamma, dead_volume_a=fc.params['dead_volume_a'])
+    u_pos = fc.equivalent_control(pa, pb, x, xdot, fd_dot, True)
+    u_neg = fc.equivalent_control(pa, pb, x, xdot, fd_dot, False)
+    u = u_pos if u_pos >= 0 else u_neg
+    assert (u >= 0) == (u_pos >= 0)  # the branch agrees with the sign (Eq. 10)
+    _, _, dpa, dpb = dynamics(0.0, (x, xdot, pa, pb), u, pp)
+    f_act_dot = dpa * pp['area_a'] - dpb * pp['area_b']  # Eq. 6
+    assert_allclose(f_act_dot, fd_dot, rtol=1e-9, atol=1e-6)
+    # and a finite difference of Eq. 14 along the trajectory says the same
+    h = 1e-7
+    f0 = pa * pp['area_a'] - pb * pp['area_b']
+    f1 = (pa + h * dpa) * pp['area_a'] - (pb + h * dpb) * pp['area_b']
+    assert_allclose((f1 - f0) / h, fd_dot, rtol=1e-6, atol=1e-4)
+
+
+def test_gamma_one_reduces_to_eq16_as_printed():
+    fc = ForceController(force_params(polytropic_exponent=1.0))
+    pa, pb, x, xdot, fdd = 400e3, 350e3, 0.0, 0.1, 50.0
+    u = fc.equivalent_control(pa, pb, x, xdot, fdd, True)
+    aa, ab = fc.aa, fc.ab
+    va, vb = fc.va0 + aa * x, fc.vb0 - ab * x
+    psi_a, psi_b = fc.flow.psi(fc.ps, pa), fc.flow.psi(pb, fc.patm)
+    eq16 = ((pa * aa ** 2 * vb + pb * ab ** 2 * va) * xdot + va * vb * fdd) / (
+        fc.rt * (aa * vb * psi_a + ab * va * psi_b))
+    assert_allclose(u, eq16, rtol=1e-12)
+
+
+def test_smc_law_and_saturation():
+    fc = ForceController(force_params())
+    out = fc.step(400e3, 400e3, 0.0, 0.0, fd=-20.0, fd_dot=0.0)
+    f_act = 400e3 * (fc.aa - fc.ab) - fc.patm * fc.ar
+    assert_allclose(out.f_act, f_act)
+    # e_F > phi: full robustness term, u = u_eq - kappa (Eq. 17)
+    assert out.e_f > fc.phi
+    assert_allclose(out.u, out.u_eq - fc.kappa, rtol=1e-12)
+    assert out.voltage < 5.0
+    # inside the boundary layer the term is proportional: u = u_eq - kappa e_F / phi
+    out = fc.step(400e3, 400e3, 0.0, 0.0, fd=10.0, fd_dot=0.0)
+    assert abs(out.e_f) < fc.phi
+    assert_allclose(out.u, out.u_eq - fc.kappa * out.e_f / fc.phi, rtol=1e-12)
+    # a huge demand saturates at the valve area and 0-10 V
+    out = fc.step(200e3, 500e3, 0.0, 0.0, fd=500.0, fd_dot=1e5)
+    assert out.u_sat == fc.amax and out.voltage == 10.0
+    with pytest.raises(NonFiniteInputError):
+        fc.step(float('nan'), 400e3, 0.0, 0.0, 0.0, 0.0)
+
+
+def test_smc_drives_force_error_into_boundary_layer_on_a_fixed_rod():
+    p = P.defaults('plant_sim')
+    p.update(sensor_noise=False, clamp_rod=True, clamp_position=0.0)
+    plant = Plant(p)
+    fc = ForceController(force_params())
+    errs = []
+    state = plant.measured
+    for k in range(600):
+        fd = 40.0 if k >= 100 else 0.0
+        out = fc.step(state[4], state[5], state[1], state[2], fd, 0.0)
+        errs.append(out.e_f)
+        state = plant.advance(out.voltage)
+    errs = np.abs(errs)
+    assert errs[100] > 35.0              # the step in F_d
+    assert np.all(errs[200:] < fc.phi)   # inside the boundary layer ...
+    assert np.all(errs[300:] < 1.0)      # ... and settled well inside it
+
+
+def test_reference_model_step_response_is_critically_damped():
+    rm = ReferenceModel(40.0, 1.0)
+    rm.reset(0.0)
+    dt = 1e-3
+    xs = []
+    for _ in range(400):
+        rm.advance(1.0, dt)
+        xs.append(rm.xm)
+    t = dt * np.arange(1, 401)
+    assert_allclose(xs, 1 - (1 + 40 * t) * np.exp(-40 * t), atol=1e-12)
+    t10 = t[np.argmax(np.array(xs) >= 0.1)]
+    t90 = t[np.argmax(np.array(xs) >= 0.9)]
+    assert 0.082 <= t90 - t10 <= 0.086  # the 84 ms of design.md
+
+
+def _step(ctrl, x, xdot, r, n=1, dt=1e-3):
+    out = None
+    for _ in range(n):
+        out = ctrl.step(dt, x, xdot, 0.0, r)
+    return out
+
+
+def test_desired_force_is_eq20():
+    p = mrac_params(variant='paper', fv_hat0=10.0, fcpos_hat0=4.0, fcneg_hat0=5.0,
+                    gamma1=0.0, gamma2=0.0, gamma3=0.0)
+    c = MracController(p)
+    out = c.step(0.0, -0.001, 0.05, 0.0, 0.0)  # first step: model at r = 0
+    e, ed = 0.0 - (-0.001), 0.0 - 0.05
+    expected = 1.05 * (0.0 + 200 * ed + 4000 * e) - 1.05 * 9.81 + 10.0 * 0.05 + 4.0
+    assert_allclose(out.fd, expected, rtol=1e-12)
+    assert_allclose(out.e1, ed + 30 * e)
+    out = c.step(1e-3, 0.0, -0.05, 0.0, 0.0)
+    assert_allclose(out.fd - (1.05 * (200 * 0.05 - 4000 * 0.0 + out.xm_ddot + 4000 * out.xm)
+                              - 1.05 * 9.81), 10.0 * -0.05 - 5.0, atol=1e-6)
+
+
+@pytest.mark.parametrize('xdot,x,which,sign', [
+    (0.05, -0.001, 'fcpos_hat', +1),   # moving +, lagging (e1 > 0): more positive force
+    (0.05, 0.001, 'fcpos_hat', -1),    # moving +, ahead (e1 < 0): less
+    (-0.05, 0.001, 'fcneg_hat', +1),   # moving -, lagging (e1 < 0): sat2 = -1 -> F_cneg grows
+    (-0.05, -0.001, 'fcneg_hat', -1),
+])
+def test_adaptation_moves_each_estimate_as_eq36_says(xdot, x, which, sign):
+    c = MracController(mrac_params(variant='paper'))
+    c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+    c.model.xm_dot = xdot  # the model moves with the piston: e' = 0, e1 = eta e
+    before = {k: getattr(c, k) for k in ('fv_hat', 'fcpos_hat', 'fcneg_hat')}
+    out = c.step(1e-3, x, xdot, 0.0, 0.0)
+    after = {k: getattr(c, k) for k in before}
+    e1 = out.e1
+    assert math.copysign(1, e1) == math.copysign(1, -x)
+    assert math.copysign(1, after[which] - before[which]) == sign
+    other = 'fcneg_hat' if which == 'fcpos_hat' else 'fcpos_hat'
+    assert after[other] == before[other]
+    # viscous: d Fv^/dt = gamma1 xdot e1 / M
+    assert_allclose(after['fv_hat'] - before['fv_hat'], 1e-3 * 1e4 * xdot * e1 / 1.05, rtol=1e-9)
+
+
+def test_paper_variant_has_no_friction_or_adaptation_at_standstill():
+    c = MracController(mrac_params(variant='paper', fcpos_hat0=4.0, fcneg_hat0=4.0))
+    c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+    for _ in range(100):
+        out = c.step(1e-3, -0.0005, 0.0, 0.0, 0.0)
+    assert c.fcpos_hat == 4.0 and c.fcneg_hat == 4.0
+    assert_allclose(out.fd, 1.05 * 4000 * 0.0005 - 1.05 * 9.81, rtol=1e-9)
+
+
+def test_extended_at_rest_pushes_in_the_direction_of_the_error_and_integrates():
+    c = MracController(mrac_params(fcpos_hat0=4.0, fcneg_hat0=3.0))
+    c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+    out = c.step(1e-3, -0.001, 0.0, 0.0, 0.0)       # stuck 1 mm below the target
+    base = 1.05 * 4000 * 0.001 - 1.05 * 9.81
+    assert out.fd > base + 3.9                        # + F_cpos^ (e beyond rest_error)
+    first = out.fd
+    out = _step(c, -0.001, 0.0, 0.0, n=100)
+    assert out.fd > first + 5.0                       # integral action at rest
+    assert c.fcpos_hat == 4.0                         # estimates learn during motion only
+    c2 = MracController(mrac_params(fcpos_hat0=4.0, fcneg_hat0=3.0))
+    c2.step(0.0, 0.0, 0.0, 0.0, 0.0)
+    out = c2.step(1e-3, 0.001, 0.0, 0.0, 0.0)
+    assert out.fd < -1.05 * 4000 * 0.001 - 1.05 * 9.81 - 2.9  # - F_cneg^
+
+
+def test_projection_dead_zone_and_freeze():
+    c = MracController(mrac_params(fc_max=6.0, gamma2=1e6, adapt_error_max=1.0))
+    c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+    c.model.xm_dot = 0.05
+    for _ in range(50):
+        c.model.xm_dot = 0.05
+        c.step(1e-3, -0.01, 0.05, 0.0, 0.0)
+    assert c.fcpos_hat == 6.0
+    c = MracController(mrac_params(e1_dead_zone=1.0))
+    c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+    c.step(1e-3, -0.01, 0.05, 0.0, 0.0)
+    assert c.fcpos_hat == 0.0 and c.fv_hat == 0.0
+    c = MracController(mrac_params(freeze_adaptation=True))
+    c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+    c.step(1e-3, -0.001, 0.05, 0.0, 0.0)
+    assert c.fcpos_hat == 0.0
+    c = MracController(mrac_params())
+    c.hold = True
+    c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+    c.step(1e-3, -0.001, 0.05, 0.0, 0.0)
+    assert c.fcpos_hat == 0.0
+
+
+def test_symmetric_variant_has_one_coulomb_parameter():
+    c = MracController(mrac_params(variant='paper', coulomb_model='symmetric', fcpos_hat0=3.0))
+    c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+    c.model.xm_dot = -0.05
+    out = c.step(1e-3, 0.001, -0.05, 0.0, 0.0)
+    assert out.fcpos_hat == out.fcneg_hat
+    assert c.fcpos_hat > 3.0  # moving -, lagging: the single estimate grows
+
+
+def test_mrac_dt_rules_and_non_finite_input():
+    c = MracController(mrac_params())
+    first = c.step(0.0, 0.0, 0.0, 0.0, 0.01)
+    assert c.step(0.0, 0.0, 0.0, 0.0, 0.01) is first
+    with pytest.raises(ValueError):
+        c.step(-1e-3, 0.0, 0.0, 0.0, 0.0)
+    snapshot = (c.model.xm, c.fcpos_hat, c.last)
+    with pytest.raises(NonFiniteInputError):
+        c.step(1e-3, float('inf'), 0.0, 0.0, 0.0)
+    assert (c.model.xm, c.fcpos_hat, c.last) == snapshot
+    c.fcpos_hat = 9.0
+    c.reset_estimates()
+    assert c.fcpos_hat == 0.0
