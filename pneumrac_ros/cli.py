@@ -100,6 +100,29 @@ def cmd_scenarios(args):
     return 0
 
 
+def parameters_markdown():
+    """The parameter reference of every node, generated from the schema (docs/parameters.md)."""
+    from .core import params as P
+    lines = ['# Parameters', '',
+             'Generated from `pneumrac_ros/core/params.py` by `pneumrac params --markdown`; do not edit.',
+             'Values in `config/paper.yaml` override these defaults. Read-only parameters are',
+             'structural: set them in a params file, not with `ros2 param set`.', '']
+    for node, plist in P.NODE_PARAMS.items():
+        lines += [f'## {node}', '', '| name | default | unit | rule | description |',
+                  '|---|---|---|---|---|']
+        for prm in plist:
+            rule = prm.rule() + (' (read-only)' if prm.read_only else '')
+            default = repr(prm.default) if isinstance(prm.default, str) else f'{prm.default}'
+            lines.append(f'| `{prm.name}` | {default} | {prm.unit or "-"} | {rule} | {prm.description} |')
+        lines.append('')
+    return '\n'.join(lines)
+
+
+def cmd_params(args):
+    print(parameters_markdown())
+    return 0
+
+
 def build_parser():
     parser = argparse.ArgumentParser(
         prog='pneumrac',
@@ -120,6 +143,10 @@ def build_parser():
     p.add_argument('bags', nargs='+', help='rosbag2 folders')
     p.add_argument('--json', action='store_true', help='print JSON')
     p.set_defaults(func=cmd_analyze)
+
+    p = sub.add_parser('params', help='print the parameter reference of every node (markdown)')
+    p.add_argument('--markdown', action='store_true', help='markdown (the only format; default)')
+    p.set_defaults(func=cmd_params)
 
     p = sub.add_parser('scenarios', help='list the scenarios in config/scenarios/')
     p.set_defaults(func=cmd_scenarios)

@@ -155,3 +155,9 @@ def test_sim_writes_a_bag_and_analyze_reads_it(tmp_path, capsys):
     assert m['rise_time_s'] < 0.2
     # refusing to overwrite is a clear error too
     assert cli.main(['sim', 'step_60mm', '--duration', '1.0', '--bag', str(bag), '--quiet']) == 2
+
+
+def test_parameter_reference_is_up_to_date():
+    """docs/parameters.md is generated from the schema: regenerate with `pneumrac params`."""
+    with open(os.path.join(ROOT, 'docs', 'parameters.md'), encoding='utf-8') as f:
+        assert f.read().strip() == cli.parameters_markdown().strip()

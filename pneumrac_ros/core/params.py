@@ -106,7 +106,9 @@ def _p(name, default, description, unit='', **kw):
 # --- the physical model shared by the true plant and the force controller's model.
 # The force controller carries its own copy (its model of the plant), so a user can
 # study model mismatch by changing one node's values and not the other's.
-def _gas_and_geometry():
+def _gas_and_geometry(plant=False):
+    """Shared entries; on the plant the geometry is structural (read-only at runtime)."""
+    ro = plant
     return [
         _p('supply_pressure', 652.2 * KPA, 'Supply pressure P_s (Table 1)', 'Pa', lo=0.0, lo_open=True),
         _p('atmospheric_pressure', 101.0 * KPA, 'Atmospheric pressure P_atm (Table 1)', 'Pa',
@@ -120,14 +122,14 @@ def _gas_and_geometry():
         _p('critical_pressure_ratio', 0.528, 'Choked/unchoked boundary C_r (Table 1)', '',
            lo=0.0, lo_open=True, hi=1.0, hi_open=True),
         _p('area_a', 402.12 * MM2, 'Piston area A_a, cap side (Table 1; SLT-16: 2 x 16 mm pistons)', 'm^2',
-           lo=0.0, lo_open=True),
+           lo=0.0, lo_open=True, read_only=ro),
         _p('area_b', 345.58 * MM2, 'Piston area A_b, rod side (Table 1; 2 x 6 mm rods)', 'm^2',
-           lo=0.0, lo_open=True),
-        _p('stroke', 0.1, 'Cylinder stroke L (SLT-16-100); x = 0 at mid-stroke', 'm', lo=0.0, lo_open=True),
+           lo=0.0, lo_open=True, read_only=ro),
+        _p('stroke', 0.1, 'Cylinder stroke L (SLT-16-100); x = 0 at mid-stroke', 'm', lo=0.0, lo_open=True, read_only=ro),
         _p('dead_volume_a', 5.0e-6,
            'Dead volume of chamber a: cylinder end cap, port and ~0.3 m of 4 mm tube (PUN-4, 2.6 mm bore)',
-           'm^3', lo=0.0, lo_open=True),
-        _p('dead_volume_b', 5.0e-6, 'Dead volume of chamber b (same tubing as a)', 'm^3', lo=0.0, lo_open=True),
+           'm^3', lo=0.0, lo_open=True, read_only=ro),
+        _p('dead_volume_b', 5.0e-6, 'Dead volume of chamber b (same tubing as a)', 'm^3', lo=0.0, lo_open=True, read_only=ro),
         _p('valve_max_area', 5.66 * MM2,
            'Orifice area at full spool travel: MPYE-5-M5-010-B 100 l/min (ANR) at 6 -> 5 bar gauge, '
            'with C_f folded in by Eq. 11', 'm^2', lo=0.0, lo_open=True),
@@ -151,13 +153,13 @@ PLANT_PARAMS = [
        'uses the sample time in element 0', '', lo=1, hi=100000, read_only=True),
     _p('publish_truth', True, 'Publish the noise-free plant state on /pneumrac/plant/truth', '',
        read_only=True),
-    *_gas_and_geometry(),
+    *_gas_and_geometry(plant=True),
     _p('polytropic_exponent', 1.2, 'Polytropic exponent gamma of Eq. 7 for the true chambers '
        '(between isothermal 1.0 and adiabatic 1.4; Richer and Hurmuzlu 2000)', '', lo=1.0, hi=1.67),
     _p('valve_bandwidth_hz', 110.0, 'Spool natural frequency (MPYE-5-M5: about 100-125 Hz cut-off)', 'Hz',
-       lo=1.0),
+       lo=1.0, read_only=True),
     _p('valve_damping', 0.7, 'Spool damping ratio (second-order spool; ~2 ms equivalent lag)', '',
-       lo=0.05, hi=5.0),
+       lo=0.05, hi=5.0, read_only=True),
     _p('moving_mass', 1.05, 'Moving mass: 0.67 kg slide + 0.38 kg payload (section 5.2)', 'kg',
        lo=0.0, lo_open=True),
     _p('payload_mass', 0.0, 'Extra mass grasped at payload_time (section 5.3: 0.73 kg)', 'kg', lo=0.0),
@@ -171,24 +173,24 @@ PLANT_PARAMS = [
     _p('stribeck_velocity', 0.005, 'Stribeck characteristic velocity v_s of Eq. 1', 'm/s',
        lo=0.0, lo_open=True),
     _p('viscous_friction', 20.0, 'True viscous friction F_v of Eq. 1', 'N*s/m', lo=0.0),
-    _p('initial_position', 0.0, 'Piston position at t = 0 (x = 0 mid-stroke)', 'm', lo=-0.05, hi=0.05),
+    _p('initial_position', 0.0, 'Piston position at t = 0 (x = 0 mid-stroke)', 'm', lo=-0.05, hi=0.05, read_only=True),
     _p('initial_pressure_b', 350.0 * KPA, 'Chamber b pressure at t = 0; chamber a starts at the value '
-       'that balances gravity', 'Pa', lo=0.0, lo_open=True),
-    _p('clamp_rod', False, 'Hold the rod fixed at clamp_position (force-tracking experiment)', ''),
-    _p('clamp_position', 0.0, 'Clamped rod position', 'm', lo=-0.05, hi=0.05),
-    _p('sensor_noise', True, 'Master switch of every sensor noise source', ''),
-    _p('noise_seed', 1, 'Seed of the sensor noise generator (a seed makes a run reproducible)', '', lo=0),
-    _p('position_noise_std', 3.0e-6, 'White noise of the potentiometer reading (1 sigma)', 'm', lo=0.0),
+       'that balances gravity', 'Pa', lo=0.0, lo_open=True, read_only=True),
+    _p('clamp_rod', False, 'Hold the rod fixed at clamp_position (force-tracking experiment)', '', read_only=True),
+    _p('clamp_position', 0.0, 'Clamped rod position', 'm', lo=-0.05, hi=0.05, read_only=True),
+    _p('sensor_noise', True, 'Master switch of every sensor noise source', '', read_only=True),
+    _p('noise_seed', 1, 'Seed of the sensor noise generator (a seed makes a run reproducible)', '', lo=0, read_only=True),
+    _p('position_noise_std', 3.0e-6, 'White noise of the potentiometer reading (1 sigma)', 'm', lo=0.0, read_only=True),
     _p('mains_noise_60hz', 2.0e-5, 'Amplitude of the 60 Hz mains pick-up on the position signal '
-       '(section 5.2 spectrum)', 'm', lo=0.0),
+       '(section 5.2 spectrum)', 'm', lo=0.0, read_only=True),
     _p('mains_noise_180hz', 8.0e-6, 'Amplitude of the 180 Hz mains harmonic on the position signal', 'm',
-       lo=0.0),
+       lo=0.0, read_only=True),
     _p('position_quantization', 3.05e-6, 'Position ADC step: Midori LP-100F 100 mm on 10 V, '
-       'PCI-6031E 16 bit on +-10 V', 'm', lo=0.0),
-    _p('pressure_noise_std', 300.0, 'White noise of the pressure transducers (SDE-16-10V)', 'Pa', lo=0.0),
-    _p('pressure_quantization', 30.5, 'Pressure ADC step: 10 bar on 10 V, 16 bit on +-10 V', 'Pa', lo=0.0),
-    _p('velocity_filter_hz', 33.0, 'Analog differentiating filter roll-off (section 5)', 'Hz', lo=0.1),
-    _p('acceleration_filter_hz', 30.0, 'Digital differentiating filter roll-off (section 5)', 'Hz', lo=0.1),
+       'PCI-6031E 16 bit on +-10 V', 'm', lo=0.0, read_only=True),
+    _p('pressure_noise_std', 300.0, 'White noise of the pressure transducers (SDE-16-10V)', 'Pa', lo=0.0, read_only=True),
+    _p('pressure_quantization', 30.5, 'Pressure ADC step: 10 bar on 10 V, 16 bit on +-10 V', 'Pa', lo=0.0, read_only=True),
+    _p('velocity_filter_hz', 33.0, 'Analog differentiating filter roll-off (section 5)', 'Hz', lo=0.1, read_only=True),
+    _p('acceleration_filter_hz', 30.0, 'Digital differentiating filter roll-off (section 5)', 'Hz', lo=0.1, read_only=True),
 ]
 
 FORCE_PARAMS = [

@@ -35,8 +35,6 @@ class Plant:
         self.dt = 1.0 / p['rate_hz']
         self.substeps = int(p['physics_substeps'])
         self.h = self.dt / self.substeps
-        self.flow = FlowModel(p['discharge_coeff'], p['critical_pressure_ratio'],
-                              p['specific_heat_ratio'], p['gas_constant'], p['temperature'])
         self.spool = SpoolDynamics(p['valve_bandwidth_hz'], p['valve_damping'], self.h)
         self.sensors = SensorModel(p, self.h, self.dt)
         self.reset()
@@ -47,7 +45,10 @@ class Plant:
         self._derive()
 
     def _derive(self):
+        """Quantities that follow from the parameters; re-run after a live change."""
         p = self.params
+        self.flow = FlowModel(p['discharge_coeff'], p['critical_pressure_ratio'],
+                              p['specific_heat_ratio'], p['gas_constant'], p['temperature'])
         self.ps = p['supply_pressure']
         self.patm = p['atmospheric_pressure']
         self.rt = p['gas_constant'] * p['temperature']
@@ -212,10 +213,8 @@ def dynamics(t, state, u, params):
     params = plant_sim parameters. Friction is Eq. 1 (zero at v = 0: the
     stiction logic lives in ``Plant``). Returns (x', v', pa', pb').
     """
-    plant = Plant.__new__(Plant)
+    plant = Plant.__new__(Plant)  # the derived constants only: no integrator, no sensors
     plant.params = dict(params)
-    plant.flow = FlowModel(params['discharge_coeff'], params['critical_pressure_ratio'],
-                           params['specific_heat_ratio'], params['gas_constant'], params['temperature'])
     plant._derive()
     x, v, pa, pb = state
     m = plant.mass_at(t)
