@@ -138,6 +138,10 @@ class MracController:
         """
         if dt < 0.0:
             raise ValueError(f'dt must be >= 0, got {dt!r}')
+        # Sample times travel as float seconds, so t_k - t_(k-1) carries rounding noise
+        # (k*1e-3 - (k-1)*1e-3 != 1e-3). Rounded to the nanosecond, every path (offline,
+        # nodes, replay) uses the same dt and so the same discretisation.
+        dt = round(dt * 1e9) * 1e-9
         for name, value in (('x', x), ('xdot', xdot), ('xddot', xddot), ('r', r), ('r_dot', r_dot)):
             if not math.isfinite(value):
                 raise NonFiniteInputError(f'MRAC input {name} is not finite: {value!r}')

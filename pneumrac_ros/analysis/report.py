@@ -1,0 +1,646 @@
+"""``pneumrac report``: the paper's experiments, side by side with the paper, on one page.
+
+For every scenario (default: all of config/scenarios) the report
+
+1. runs it offline (:func:`pneumrac_ros.core.runner.run`, one process) and writes
+   the bag ``DIR/bags/offline/NAME`` (:func:`pneumrac_ros.bags.write_arrays`);
+2. when ``ros`` is on and ROS is there, runs it again on the ROS nodes (separate
+   processes, lockstep) through ``pneumrac_ros.nodes.bringup.run_scenario_to_bag
+   (scenario, bag_dir, duration) -> bag path`` into ``DIR/bags/ros/NAME``; if that
+   hook cannot be imported the ROS column says "not run" and why;
+3. reads every bag back and measures it with
+   :func:`pneumrac_ros.analysis.compute_metrics` (the numbers in the report are
+   the recorded bags', never the runner's arrays), plus how much the friction
+   estimates roam over the second half of the run;
+4. draws the figures of the paper's Fig. 4-9 scenarios (:mod:`.plots`).
+
+It writes ``DIR/report.md``: the table of design.md section 6 (columns paper /
+offline paper variant / offline extended / ROS), every run's metrics, the
+figures of step_60mm, sine_0p5hz and step_60mm_payload (Fig. 5, 6, 8) and the
+others that ran, the plant values used (plant_sim of config/paper.yaml, with the
+scenario overlays) and the command that regenerates the page; and
+``DIR/results.json`` with the same results for machines.
+
+Offline runs go to a pool of worker processes (``jobs``, default: the CPU
+count): the full default set takes about 15 s on two cores.
+"""
+
+import json
+import multiprocessing
+import os
+import platform
+import shlex
+import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .. import bags, contract
+from ..core.errors import PneumracError
+
+# Figures drawn per scenario: the paper's figure number (plots.FIGURES).
+FIGURE_OF = {
+    'step_60mm': '5', 'sine_0p5hz': '6', 'sine_1hz': '7', 'step_60mm_payload': '8',
+    'sine_0p5hz_payload': '9', 'force_1hz': '4', 'force_20hz': '4',
+}
+# The three the issue asks for, embedded first.
+MAIN_FIGURES = ('step_60mm', 'sine_0p5hz', 'step_60mm_payload')
+
+ROS_COLUMN = 'ROS (lockstep, separate processes)'
+COLUMNS = ('paper', 'offline paper variant', 'offline extended', ROS_COLUMN)
+
+
+class ReportError(PneumracError):
+    """A report that cannot be made (bad option, existing output, unknown scenario)."""
+
+
+def _one_line(err):
+    text = ' '.join(str(err).split())
+    return f'{type(err).__name__}: {text}' if text else type(err).__name__
+
+
+# ----------------------------------------------------------------------------- scenarios
+
+def all_scenarios():
+    """Names of config/scenarios/*.yaml, sorted."""
+    from ..core import params as P
+    folder = P.config_path('scenarios')
+    return sorted(f[:-5] for f in os.listdir(folder) if f.endswith('.yaml'))
+
+
+def _scenario_text(name):
+    """(leading comment, {node.param: value} of the overlay) of a scenario file."""
+    from ..core import params as P
+    path = P.scenario_path(name)
+    with open(path, encoding='utf-8') as f:
+        text = f.read()
+    comment = []
+    for line in text.splitlines():      # the leading comment block, as one sentence or more
+        if not line.startswith('#'):
+            break
+        comment.append(line.lstrip('#').strip())
+    first = ' '.join(c for c in comment if c).rstrip('.')
+    overlay = {}
+    for node, values in P.read_params_file(path).items():
+        for key, value in values.items():
+            overlay[f'{node}.{key}'] = value
+    return first, overlay
+
+
+# ----------------------------------------------------------------------------- analysis
+
+def _spread(t, v):
+    """max - min of v over the second half of the run (how far an estimate roams)."""
+    if t is None or not len(t):
+        return None
+    sel = t >= t[0] + 0.5 * (t[-1] - t[0])
+    w = v[sel]
+    w = w[np.isfinite(w)]
+    return float(np.max(w) - np.min(w)) if w.size else None
+
+
+def _extras(data):
+    """Numbers beyond compute_metrics that the table needs."""
+    out = {}
+    mrac = data.arrays.get(contract.MRAC_STATE)
+    if mrac is not None:
+        t = mrac[:, 0]
+        for name in ('fv_hat', 'fcpos_hat', 'fcneg_hat'):
+            out[f'{name}_spread'] = _spread(t, bags.field(data, contract.MRAC_STATE, name))
+    return out
+
+
+def analyse_bag(path, keep=False):
+    """(metrics, extras) of the bag at ``path`` (and its BagData with ``keep``)."""
+    from .metrics import compute_metrics
+    data = bags.read_bag(path)
+    result = compute_metrics(data.arrays), _extras(data)
+    return result + (data,) if keep else result
+
+
+def _x_difference_mm(bag_a, bag_b):
+    """Largest |x_a - x_b| (mm) at common sample times of two bags' /pneumrac/state, or None."""
+    try:
+        a = bags.read_bag(bag_a, topics=[contract.STATE]).arrays[contract.STATE]
+        b = bags.read_bag(bag_b, topics=[contract.STATE]).arrays[contract.STATE]
+    except (bags.BagError, KeyError):
+        return None
+    ka = np.round(a[:, 0] * 1e6).astype(np.int64)
+    kb = np.round(b[:, 0] * 1e6).astype(np.int64)
+    _, ia, ib = np.intersect1d(ka, kb, return_indices=True)
+    if not ia.size:
+        return None
+    return float(np.max(np.abs(a[ia, 1] - b[ib, 1])) * 1e3)
+
+
+def run_offline(name, bag, duration=None, figure_dir=None, figure=None):
+    """One offline experiment: run, write the bag, read it back, analyse, plot (a JSON dict).
+
+    Module-level so that a process pool can call it.
+    """
+    from ..core import params as P
+    from ..core import runner
+    values, _files = P.scenario_params(name)
+    t0 = time.perf_counter()
+    arrays = runner.run(values, duration=duration)
+    sim_wall = time.perf_counter() - t0
+    n = len(next(iter(arrays.values())))
+    bags.write_arrays(bag, arrays)
+    del arrays
+    metrics, extras, data = analyse_bag(bag, keep=True)
+    figures, skipped = [], []
+    if figure_dir is not None and figure is not None:
+        from .plots import plot_data
+        result = plot_data(data, bag, figure_dir, figure=figure, name=name)
+        figures = [(str(f), result.captions.get(f.name, '')) for f in result.files
+                   if f.suffix == '.png']
+        skipped = result.skipped
+    return {
+        'status': 'ok', 'bag': str(bag), 'metrics': metrics, 'extras': extras,
+        'sim_s': (n - 1) / values['plant_sim']['rate_hz'], 'sim_wall_s': sim_wall,
+        'wall_s': time.perf_counter() - t0, 'figures': figures, 'figures_skipped': skipped,
+    }
+
+
+def _expected_duration(name, override):
+    if override is not None:
+        return override
+    from ..core import params as P
+    try:
+        return float(P.scenario_params(name)[0]['reference_generator']['duration'])
+    except (PneumracError, KeyError, TypeError, ValueError):
+        return 0.0
+
+
+def _ros_hook():
+    """(run_scenario_to_bag, '') or (None, why it is not available)."""
+    try:
+        from ..nodes.bringup import run_scenario_to_bag
+    except ImportError as err:
+        return None, f'ROS bring-up not available ({_one_line(err)})'
+    return run_scenario_to_bag, ''
+
+
+# ----------------------------------------------------------------------------- table cells
+
+def _f(v, digits=3, unit=''):
+    if v is None:
+        return 'n/a'
+    text = f'{v:.{digits}g}' if abs(v) < 1000 else f'{v:.0f}'
+    return f'{text} {unit}'.strip()
+
+
+def _shift(a, b):
+    """'a -> b N (+d)' for an estimate moving from a to b."""
+    if a is None or b is None:
+        return _f(b, 3, 'N')
+    return f'{a:.2f} -> {b:.2f} N ({b - a:+.2f})'
+
+
+def _cell_force(runs, names):
+    parts = []
+    for name in names:
+        m = runs[name]['metrics']
+        label = name.replace('force_', '').replace('hz', ' Hz')
+        parts.append(f'{label}: force error RMS {_f(m["force_tracking_rms_n"], 3, "N")}')
+    return '; '.join(parts)
+
+
+def _cell_step(runs, names):
+    parts = []
+    for name in names:
+        m = runs[name]['metrics']
+        parts.append(f'steady-state error {_f(m["steady_state_error_mm"], 3, "mm")}, rise time '
+                     f'{_f(m["rise_time_s"], 3, "s")}, overshoot {_f(m["overshoot_mm"], 3, "mm")}, '
+                     f'chatter {_f(m["valve_chatter"], 3, "V")} RMS')
+    return '; '.join(parts)
+
+
+def _cell_sine(runs, names):
+    parts = []
+    for name in names:
+        m = runs[name]['metrics']
+        parts.append(f'tracking error max {_f(m["tracking_error_max_mm"], 3, "mm")} '
+                     f'(RMS {_f(m["tracking_error_rms_mm"], 3, "mm")})')
+    return '; '.join(parts)
+
+
+def _base_metrics(runs, name):
+    """Metrics of the comparison run ``name`` in the same column, or None."""
+    run = runs.get(name) if name else None
+    return run['metrics'] if run and run.get('status') == 'ok' else None
+
+
+def _cell_payload(runs, names, base, tracking=False):
+    parts = []
+    for name in names:
+        m = runs[name]['metrics']
+        b = _base_metrics(runs, base.get(name))
+        head = (f'tracking error max {_f(m["tracking_error_max_mm"], 3, "mm")}' if tracking else
+                f'steady-state error {_f(m["steady_state_error_mm"], 3, "mm")}')
+        pos = _shift(b['fcpos_hat'] if b else None, m['fcpos_hat'])
+        neg = _shift(b['fcneg_hat'] if b else None, m['fcneg_hat'])
+        against = f' (vs {base[name]})' if b else ''
+        parts.append(f'{head}; F_cpos {pos}, F_cneg {neg}{against}')
+    return '; '.join(parts)
+
+
+def _cell_symmetric(runs, names, base):
+    parts = []
+    for name in names:
+        m, x = runs[name]['metrics'], runs[name].get('extras', {})
+        b = _base_metrics(runs, base.get(name))
+        bx = runs[base[name]].get('extras', {}) if b else {}
+        vs = (f' (two-parameter {base[name]}: {_f(b["steady_state_error_mm"], 3, "mm")}, '
+              f'spread {_f(bx.get("fcpos_hat_spread"), 3, "N")})') if b else ''
+        spread = _f(x.get('fcpos_hat_spread'), 3, 'N')
+        parts.append(f'{name}: steady-state error {_f(m["steady_state_error_mm"], 3, "mm")}, '
+                     f'F_c estimate spread over the 2nd half {spread}{vs}')
+    return '; '.join(parts)
+
+
+def _rows():
+    """design.md section 6, one dict per row."""
+    return [
+        dict(experiment='force tracking, rod fixed mid-stroke, 1 Hz and 20 Hz sine',
+             figure='Fig. 4', paper='good tracking up to 30 Hz',
+             variant=[], extended=['force_1hz', 'force_20hz'], cell=_cell_force),
+        dict(experiment='60 mm step (-30 <-> +30 mm), M = 1.05 kg', figure='Fig. 5',
+             paper='steady-state error < 0.05 mm, rise time (10-90 %) about 200 ms, '
+                   'little valve chatter',
+             variant=['step_60mm_paper'], extended=['step_60mm'], cell=_cell_step),
+        dict(experiment='0.5 Hz sine, 60 mm', figure='Fig. 6', paper='tracking error within 0.7 mm',
+             variant=[], extended=['sine_0p5hz'], cell=_cell_sine),
+        dict(experiment='1 Hz sine, 60 mm', figure='Fig. 7', paper='tracking error within 1.2 mm',
+             variant=['sine_1hz_paper'], extended=['sine_1hz'], cell=_cell_sine),
+        dict(experiment='step with payload, M = 1.78 kg, model 1.05 kg', figure='Fig. 8',
+             paper='steady-state error < 0.1 mm; F_cpos 4.2 -> -2.9 N and F_cneg 4.1 -> 11.2 N: '
+                   'shift by about 7.1 N in opposite directions',
+             variant=['step_60mm_payload_paper'], extended=['step_60mm_payload'],
+             cell=lambda runs, names: _cell_payload(runs, names, {
+                 'step_60mm_payload': 'step_60mm',
+                 'step_60mm_payload_paper': 'step_60mm_paper'})),
+        dict(experiment='sine with payload (0.5 Hz, 60 mm)', figure='Fig. 9',
+             paper='tracking kept, estimates shift',
+             variant=[], extended=['sine_0p5hz_payload'],
+             cell=lambda runs, names: _cell_payload(runs, names, {
+                 'sine_0p5hz_payload': 'sine_0p5hz'}, tracking=True)),
+        dict(experiment='symmetric Coulomb model (one parameter)', figure='section 4 (ablation)',
+             paper='estimate roams, error not minimised',
+             variant=[], extended=['step_60mm_symmetric', 'step_60mm_payload_symmetric'],
+             cell=lambda runs, names: _cell_symmetric(runs, names, {
+                 'step_60mm_symmetric': 'step_60mm',
+                 'step_60mm_payload_symmetric': 'step_60mm_payload'})),
+    ]
+
+
+def _cell(row, names, runs, selected, why_missing):
+    """The text of one cell: the row's metrics for ``names`` from ``runs`` (status 'ok')."""
+    if not names:
+        return '— (no scenario)'
+    ok = [n for n in names if runs.get(n, {}).get('status') == 'ok']
+    notes = []
+    for n in names:
+        if n not in selected:
+            notes.append(f'{n}: not selected')
+        elif n not in ok:
+            notes.append(f'{n}: {why_missing(n)}')
+    text = row['cell'](runs, ok) if ok else ''
+    if notes and ok:
+        text += '; ' + '; '.join(notes)
+    return text or '; '.join(notes)
+
+
+# ----------------------------------------------------------------------------- markdown
+
+def _md_escape(text):
+    return str(text).replace('|', '\\|').replace('\n', ' ')
+
+
+def _metric_table(results, order):
+    from .metrics import METRIC_KEYS
+    keys = [k for k in METRIC_KEYS if k not in ('samples',)]
+    head = '| run | ' + ' | '.join(keys) + ' |'
+    lines = [head, '|' + '---|' * (len(keys) + 1)]
+
+    def fmt(v):
+        if v is None:
+            return '-'
+        if isinstance(v, float):
+            return f'{v:.4g}'
+        return str(v)
+
+    for name in order:
+        for column in ('offline', 'ros'):
+            run = results[name].get(column, {})
+            if run.get('status') != 'ok':
+                continue
+            lines.append(f'| {name} ({column}) | ' + ' | '.join(fmt(run['metrics'].get(k))
+                                                            for k in keys) + ' |')
+    return lines
+
+
+def _plant_table():
+    from ..core import params as P
+    with open(P.config_path('paper.yaml'), encoding='utf-8') as f:
+        doc = yaml.safe_load(f)
+    values = doc['plant_sim']['ros__parameters']
+    schema = P.SCHEMA['plant_sim']
+    lines = ['| parameter | value | unit | description |', '|---|---|---|---|']
+    for name, value in values.items():
+        p = schema.get(name)
+        unit = p.unit if p else ''
+        desc = p.description if p else ''
+        lines.append(f'| `{name}` | {value!r} | {unit} | {_md_escape(desc)} |')
+    return values, lines
+
+
+def _command(args_view):
+    parts = ['pneumrac', 'report', '--out', args_view['out']]
+    if args_view['scenarios'] is not None:
+        parts += ['--scenarios', *args_view['scenarios']]
+    parts.append('--ros' if args_view['ros'] else '--no-ros')
+    if args_view['duration'] is not None:
+        parts += ['--duration', f'{args_view["duration"]:g}']
+    return ' '.join(shlex.quote(p) for p in parts)
+
+
+def _rel(path, root):
+    return os.path.relpath(path, root).replace(os.sep, '/')
+
+
+def _write_markdown(out, results, rows, order, plant_lines, command, ros_status, wall):
+    lines = [
+        '# Servo-pneumatic MRAC: the paper\'s experiments reproduced',
+        '',
+        'Accurate sub-millimeter servo-pneumatic tracking using model reference adaptive '
+        'control (MRAC): each row of design.md section 6 against what this project '
+        'measures from its own recorded bags (`pneumrac analyze` metrics).',
+        '',
+        '- **offline paper variant**: the published law and gains (`*_paper` scenarios: '
+        'variant paper, Table 3 gains as printed, u_eq at gamma = 1).',
+        '- **offline extended**: the project\'s default law (the scenarios without `_paper`).',
+        f'- **{ROS_COLUMN}**: the same scenarios on the ROS 2 nodes, lockstep. {ros_status}',
+        '',
+        f'Generated {time.strftime("%Y-%m-%d %H:%M:%S")} on {platform.node() or "?"}, '
+        f'in {wall:.1f} s.',
+        '',
+        '## Side by side',
+        '',
+        '| experiment | ' + ' | '.join(COLUMNS) + ' |',
+        '|---|' + '---|' * len(COLUMNS),
+    ]
+    for row in rows:
+        cells = [f'{row["experiment"]} ({row["figure"]})', row['paper'],
+                 row['offline paper variant'], row['offline extended'], row[ROS_COLUMN]]
+        lines.append('| ' + ' | '.join(_md_escape(c) for c in cells) + ' |')
+    lines += ['', 'Steady-state error: mean |x_m - x| over the last 0.5 s of each step, worst '
+              'step. Tracking error: |x_m - x| after the first period. Chatter: RMS of the '
+              'valve voltage above 50 Hz. Estimate spread: max - min over the second half of '
+              'the run. See `pneumrac_ros/analysis/metrics.py` for every definition.', '',
+              '## Every run', '']
+    lines += _metric_table(results, order)
+    diffs = [(n, results[n]['ros'].get('x_max_diff_vs_offline_mm')) for n in order
+             if results[n].get('ros', {}).get('status') == 'ok']
+    if diffs:
+        lines += ['', 'ROS against offline, largest |x_ros - x_offline| at common sample times: '
+                  + ', '.join(f'{n} {_f(d, 3, "mm")}' for n, d in diffs) + '.']
+    lines += ['', '## Figures', '']
+    shown = [n for n in MAIN_FIGURES if n in order] + [n for n in order if n not in MAIN_FIGURES]
+    any_figure = False
+    for name in shown:
+        run = results[name].get('offline', {})
+        for file, caption in run.get('figures', []):
+            any_figure = True
+            rel = _rel(file, out)
+            lines += [f'### {name}: {Path(file).name}', '', _md_escape(caption), '',
+                      f'![{_md_escape(caption)}]({rel})', '']
+        for skip in run.get('figures_skipped', []):
+            lines.append(f'- not drawn: {skip}')
+    if not any_figure:
+        lines += ['No figure scenario was selected.', '']
+    lines += ['## Plant values', '',
+              'plant_sim of config/paper.yaml (the true plant of every run; the controller '
+              'knows only its own model). Each scenario overlays it:', '']
+    for name in order:
+        desc = results[name].get('description', '')
+        overlay = results[name].get('overlay', {})
+        text = ', '.join(f'`{k}={v!r}`' for k, v in overlay.items())
+        lines.append(f'- **{name}**: {_md_escape(desc)}. {text}')
+    lines += [''] + plant_lines + ['', '## Regenerate', '', '```', command, '```', '']
+    path = out / 'report.md'
+    path.write_text('\n'.join(lines), encoding='utf-8')
+    return path
+
+
+# ----------------------------------------------------------------------------- the report
+
+def _prepare_out(out, names, ros, overwrite):
+    targets = [out / 'bags' / 'offline' / n for n in names]
+    if ros:
+        targets += [out / 'bags' / 'ros' / n for n in names]
+    existing = [t for t in targets if t.exists()]
+    if existing and not overwrite:
+        raise ReportError(f'{existing[0]}: already exists (a bag is never overwritten); '
+                          'choose another --out or pass --overwrite')
+    for t in existing:
+        if t.is_dir() and ((t / 'metadata.yaml').exists() or any(t.glob('*.mcap'))
+                           or any(t.glob('*.db3'))):
+            shutil.rmtree(t)
+        else:
+            raise ReportError(f'{t}: exists and is not a bag; remove it yourself')
+    for sub in ('offline', 'ros') if ros else ('offline',):
+        (out / 'bags' / sub).mkdir(parents=True, exist_ok=True)
+
+
+def make_report(out='report', scenarios=None, ros=True, duration=None, jobs=None,
+                overwrite=False, log=print):
+    """Run the experiments and write ``out/report.md`` and ``out/results.json``.
+
+    ``scenarios``: names (default: all of config/scenarios). ``ros``: also run them
+    on the ROS nodes when possible. ``duration``: override every scenario's
+    duration, s. ``jobs``: offline worker processes (default: CPU count; 1 runs
+    in this process). Returns the path of report.md.
+    """
+    started = time.perf_counter()
+    known = all_scenarios()
+    names = list(dict.fromkeys(scenarios)) if scenarios else known
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ReportError(f'unknown scenario {unknown[0]!r} (known: {", ".join(known)})')
+    if duration is not None and not duration > 0:
+        raise ReportError(f'--duration must be > 0 s, got {duration:g}')
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        _prepare_out(out, names, ros, overwrite)
+    except OSError as err:
+        raise ReportError(f'{out}: cannot prepare the output folder: '
+                          f'{err.strerror or err}') from None
+
+    results = {}
+    for name in names:
+        desc, overlay = _scenario_text(name)
+        results[name] = {'description': desc, 'overlay': overlay}
+
+    # -- offline ------------------------------------------------------------------------
+    tasks = {n: (n, out / 'bags' / 'offline' / n, duration,
+                 out / 'figures' / n if n in FIGURE_OF else None, FIGURE_OF.get(n))
+             for n in names}
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(names)))
+    log(f'offline: {len(names)} scenarios, {jobs} worker process{"es" if jobs > 1 else ""}')
+
+    def record(name, result):
+        results[name]['offline'] = result
+        if result['status'] == 'ok':
+            log(f'  {name}: {result["sim_s"]:.1f} s simulated, bag, metrics and figures in '
+                f'{result["wall_s"]:.1f} s')
+        else:
+            log(f'  {name}: failed: {result["reason"]}')
+
+    if jobs == 1:
+        for name in names:
+            try:
+                record(name, run_offline(*tasks[name]))
+            except ValueError as err:      # PneumracError, or the runner refusing a duration
+                record(name, {'status': 'failed', 'reason': str(err)})
+    else:
+        ctx = multiprocessing.get_context('spawn')
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            # Longest first, so the pool does not wait on one long run at the end.
+            futures = {name: pool.submit(run_offline, *tasks[name])
+                       for name in sorted(names, key=lambda n: -_expected_duration(n, duration))}
+            for name in names:
+                try:
+                    record(name, futures[name].result())
+                except ValueError as err:  # PneumracError, or the runner refusing a duration
+                    record(name, {'status': 'failed', 'reason': str(err)})
+
+    # -- ROS ---------------------------------------------------------------------------
+    ros_global = ''       # why no scenario ran on ROS, short, for the table cells
+    if not ros:
+        ros_global = '--no-ros'
+        ros_status = 'Not run: --no-ros.'
+        for name in names:
+            results[name]['ros'] = {'status': 'not run', 'reason': '--no-ros'}
+    else:
+        hook, why = _ros_hook()
+        if hook is None:
+            ros_global = 'ROS bring-up not available, see above'
+            ros_status = f'Not run: {why}.'
+            for name in names:
+                results[name]['ros'] = {'status': 'not run', 'reason': why}
+        else:
+            ros_status = 'Run through pneumrac_ros.nodes.bringup.run_scenario_to_bag.'
+            for name in names:
+                results[name]['ros'] = _run_ros(hook, name, out, duration, results, log)
+    log(f'ROS: {ros_status}')
+
+    # -- table -------------------------------------------------------------------------
+    selected = set(names)
+    offline = {n: results[n]['offline'] for n in names}
+    ros_runs = {n: results[n]['ros'] for n in names}
+    rows = []
+    for row in _rows():
+        scen = row['variant'] + row['extended']
+        entry = {
+            'experiment': row['experiment'], 'figure': row['figure'], 'paper': row['paper'],
+            'scenarios': scen,
+            'offline paper variant': _cell(row, row['variant'], offline, selected,
+                                           lambda n: 'failed: ' + offline[n].get('reason', '')),
+            'offline extended': _cell(row, row['extended'], offline, selected,
+                                      lambda n: 'failed: ' + offline[n].get('reason', '')),
+        }
+        ros_names = [n for n in scen if n in selected]
+        ros_ok = [n for n in ros_names if ros_runs[n].get('status') == 'ok']
+        if ros_ok:
+            parts = []
+            for n in ros_ok:
+                label = 'paper variant: ' if n in row['variant'] else ''
+                parts.append(label + row['cell'](ros_runs, [n]))
+            for n in ros_names:
+                if n not in ros_ok:
+                    parts.append(f'{n}: {ros_runs[n]["status"]}: {ros_runs[n].get("reason", "")}')
+            entry[ROS_COLUMN] = '; '.join(parts)
+        elif ros_names and ros_global:
+            entry[ROS_COLUMN] = f'not run ({ros_global})'
+        elif ros_names:
+            reasons = {ros_runs[n].get('reason', '') for n in ros_names}
+            entry[ROS_COLUMN] = (f'{ros_runs[ros_names[0]]["status"]}: '
+                                 + '; '.join(sorted(r for r in reasons if r)))
+        else:
+            entry[ROS_COLUMN] = 'not selected'
+        rows.append(entry)
+
+    plant, plant_lines = _plant_table()
+    view = {'out': str(out), 'scenarios': scenarios and names, 'ros': ros, 'duration': duration}
+    command = _command(view)
+    wall = time.perf_counter() - started
+    report = _write_markdown(out, results, rows, names, plant_lines, command, ros_status, wall)
+
+    def rel_paths(run):
+        run = dict(run)
+        if 'bag' in run:
+            run['bag'] = _rel(run['bag'], out)
+        if 'figures' in run:
+            run['figures'] = [{'file': _rel(f, out), 'caption': c} for f, c in run['figures']]
+        return run
+
+    doc = {
+        'generated': time.strftime('%Y-%m-%dT%H:%M:%S%z'),
+        'command': command,
+        'duration_override_s': duration,
+        'wall_s': wall,
+        'ros': {'enabled': ros, 'status': ros_status},
+        'columns': list(COLUMNS),
+        'rows': rows,
+        'scenarios': {n: {'description': results[n]['description'],
+                          'overlay': results[n]['overlay'],
+                          'offline': rel_paths(results[n]['offline']),
+                          'ros': rel_paths(results[n]['ros'])} for n in names},
+        'plant_sim': plant,
+    }
+    with open(out / 'results.json', 'w', encoding='utf-8') as f:
+        json.dump(doc, f, indent=2, default=_json_default)
+        f.write('\n')
+    log(f'offline and analysis: {wall:.1f} s')
+    return report
+
+
+def _json_default(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f'not JSON serialisable: {type(value).__name__}')
+
+
+def _run_ros(hook, name, out, duration, results, log):
+    bag_dir = out / 'bags' / 'ros' / name
+    t0 = time.perf_counter()
+    try:
+        bag = hook(name, str(bag_dir), duration)
+    except ImportError as err:
+        return {'status': 'not run', 'reason': f'ROS not available ({_one_line(err)})'}
+    except KeyboardInterrupt:
+        raise
+    except Exception as err:  # noqa: BLE001 - a failed external run must not end the report
+        log(f'  {name} (ROS): failed: {_one_line(err)}')
+        return {'status': 'failed', 'reason': _one_line(err)}
+    try:
+        metrics, extras = analyse_bag(bag)
+    except PneumracError as err:
+        return {'status': 'failed', 'reason': f'bag {bag}: {err}', 'bag': str(bag)}
+    offline = results[name].get('offline', {})
+    diff = (_x_difference_mm(offline['bag'], bag) if offline.get('status') == 'ok' else None)
+    wall = time.perf_counter() - t0
+    log(f'  {name} (ROS): bag and metrics in {wall:.1f} s')
+    return {'status': 'ok', 'bag': str(bag), 'metrics': metrics, 'extras': extras,
+            'wall_s': wall, 'x_max_diff_vs_offline_mm': diff}
+
+
+__all__ = ['COLUMNS', 'ReportError', 'all_scenarios', 'analyse_bag', 'make_report',
+           'run_offline']
