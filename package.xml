@@ -1,0 +1,37 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>pneumrac_ros</name>
+  <version>0.1.0</version>
+  <description>
+    Model-reference adaptive (MRAC) position control of a servo-pneumatic axis over a
+    sliding-mode force loop, with friction and payload compensation, as ROS 2 nodes:
+    nonlinear plant simulator, hardware bridge, force and MRAC controllers, reference
+    generator, rosbag2 recording and replay, and the paper's metrics and figures.
+  </description>
+  <maintainer email="maintainers@pneumrac.invalid">pneumrac_ros maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!--
+    rosbags (bag writing, reading and analysis without a ROS install) has no rosdep key:
+    install it with pip, for example
+      python3 -m pip install rosbags
+    (scripts/setup-venv does this inside .venv through setup.py's install_requires).
+  -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,87 @@
+"""ament_python package pneumrac_ros (ROS 2 Jazzy).
+
+Two ways to install it:
+
+- in a colcon workspace on a ROS install: ``colcon build`` (rclpy and the message
+  packages come from the distribution; executables land in lib/pneumrac_ros, so
+  ``ros2 run pneumrac_ros <executable>`` finds them);
+- into a plain virtual environment: ``scripts/setup-venv`` (rclpy and the message
+  packages come from the ros-jazzy-* wheels of requirements.txt; ``pip install -e``
+  puts the executables on the venv's bin/).
+
+rclpy is deliberately not in install_requires: no distribution of it on PyPI
+would match a ROS install's own.
+"""
+
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'pneumrac_ros'
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def _files(pattern):
+    """Files matching ``pattern`` (relative to this file), as relative paths, sorted.
+
+    Globbed when setup.py runs, so launch files and configs added later are picked
+    up by the next build without touching this file.
+    """
+    return sorted(os.path.relpath(p, HERE) for p in glob(os.path.join(HERE, pattern))
+                  if os.path.isfile(p))
+
+
+def _version():
+    """The version of pneumrac_ros/__init__.py (one place to bump it, with package.xml)."""
+    with open(os.path.join(HERE, PACKAGE, '__init__.py'), encoding='utf-8') as f:
+        for line in f:
+            if line.startswith('__version__'):
+                return line.split('=', 1)[1].strip().strip('\'"')
+    raise RuntimeError(f'no __version__ in {PACKAGE}/__init__.py')
+
+
+NODES = (
+    'plant_sim',
+    'force_controller',
+    'mrac_controller',
+    'reference_generator',
+    'bag_recorder',
+    'bag_player',
+    'hardware_bridge',
+)
+
+setup(
+    name=PACKAGE,
+    version=_version(),
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/launch', _files('launch/*.launch.py')),
+        (f'share/{PACKAGE}/config', _files('config/*.yaml')),
+        (f'share/{PACKAGE}/config/scenarios', _files('config/scenarios/*.yaml')),
+    ],
+    python_requires='>=3.10',
+    install_requires=[
+        'numpy',
+        'pyyaml',
+        'rosbags',
+        'matplotlib',
+    ],
+    extras_require={
+        'test': ['pytest', 'mcap', 'mcap-ros2-support'],
+    },
+    zip_safe=True,
+    maintainer='pneumrac_ros maintainers',
+    maintainer_email='maintainers@pneumrac.invalid',
+    description='MRAC position control of a servo-pneumatic axis over a sliding-mode '
+                'force loop, as ROS 2 Jazzy nodes',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'pneumrac = pneumrac_ros.cli:main',
+            *(f'{node} = {PACKAGE}.nodes.{node}:main' for node in NODES),
+        ],
+    },
+)

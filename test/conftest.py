@@ -1,0 +1,73 @@
+"""Test isolation for everything that touches ROS.
+
+- The whole session: DDS discovery stays on this machine
+  (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``), and ROS logs and state go under a
+  temporary folder (``ROS_LOG_DIR``, ``ROS_HOME``), never ``~/.ros``.
+- ``ros_domain``: a ``ROS_DOMAIN_ID`` of the test's own (10..200, from the process
+  id and a counter, so two test runs side by side rarely share one), exported in
+  ``os.environ`` for the subprocesses that the test starts.
+- ``ros_context``: an initialised ``rclpy.context.Context`` on that domain, shut
+  down after the test; create nodes with ``Node(..., context=ros_context)``.
+"""
+
+import itertools
+import os
+import shutil
+import tempfile
+
+import pytest
+
+_DOMAIN_LO, _DOMAIN_HI = 10, 200
+_domain_counter = itertools.count()
+_session_tmp = None
+
+
+def pytest_configure(config):
+    # Set before any test module imports rclpy (logging reads these at rclpy.init).
+    global _session_tmp
+    _session_tmp = tempfile.mkdtemp(prefix='pneumrac-pytest-')
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.pop('ROS_STATIC_PEERS', None)
+    os.environ.pop('ROS_LOCALHOST_ONLY', None)
+    os.environ['ROS_LOG_DIR'] = os.path.join(_session_tmp, 'ros_log')
+    os.environ['ROS_HOME'] = os.path.join(_session_tmp, 'ros_home')
+    os.environ.setdefault('MPLBACKEND', 'Agg')
+    config.addinivalue_line('markers', 'slow: takes more than a few seconds (colcon build, '
+                            'long closed-loop runs)')
+    config.addinivalue_line('markers', 'ros: starts a ROS graph (nodes, DDS)')
+    # lark (imported by the ROS wheels' rosidl parser) uses modules Python 3.11 deprecates.
+    config.addinivalue_line('filterwarnings', 'ignore::DeprecationWarning:lark.*')
+
+
+def pytest_unconfigure(config):
+    if _session_tmp:
+        shutil.rmtree(_session_tmp, ignore_errors=True)
+
+
+def next_domain_id():
+    """A domain id in 10..200 that differs for each call in this process and
+    (usually) from those of another test process running at the same time."""
+    span = _DOMAIN_HI - _DOMAIN_LO + 1
+    return _DOMAIN_LO + (os.getpid() * 37 + next(_domain_counter)) % span
+
+
+@pytest.fixture
+def ros_domain(monkeypatch):
+    """This test's ROS_DOMAIN_ID (an int), also set in os.environ for subprocesses."""
+    domain = next_domain_id()
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+    return domain
+
+
+@pytest.fixture
+def ros_context(ros_domain):
+    """An isolated, initialised rclpy Context on this test's domain."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    try:
+        yield context
+    finally:
+        context.try_shutdown()

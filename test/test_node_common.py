@@ -1,0 +1,557 @@
+"""pneumrac_ros.nodes.common against real rclpy nodes and the real parameter services.
+
+Every ROS test has its own Context on its own ROS_DOMAIN_ID (conftest.py).
+"""
+
+import array
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+import rclpy
+import yaml
+from rcl_interfaces.msg import ParameterType
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from pneumrac_ros import contract
+from pneumrac_ros.core.errors import ParameterError
+from pneumrac_ros.core.params import NODE_PARAMS, SCHEMA, defaults
+from pneumrac_ros.nodes import common
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TIMEOUT_S = 15.0
+
+
+# ----------------------------------------------------------------------------- helpers
+
+class SchemaNode(Node):
+    """A node that declares one schema table and records what apply() receives."""
+
+    def __init__(self, key, context, name=None, cli_args=None, check=None):
+        super().__init__(name or key, context=context, cli_args=cli_args)
+        self.applied = []
+        self.params = common.declare_from_schema(self, key, self.applied.append, check=check)
+
+
+def spin_until(executor, done, timeout=TIMEOUT_S):
+    """Spin ``executor`` until ``done()`` is true; fail after ``timeout`` seconds."""
+    end = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() > end:
+            pytest.fail(f'timed out after {timeout} s')
+        executor.spin_once(timeout_sec=0.05)
+
+
+def call(executor, future):
+    spin_until(executor, future.done)
+    return future.result()
+
+
+@pytest.fixture
+def graph(ros_context):
+    """(context, executor, client node) with an EventsExecutor, as the nodes use."""
+    executor = EventsExecutor(context=ros_context)
+    client = Node('param_test_client', context=ros_context)
+    executor.add_node(client)
+    yield ros_context, executor, client
+    executor.shutdown()
+    client.destroy_node()
+
+
+def remote(executor, client, name):
+    pc = AsyncParameterClient(client, name)
+    assert pc.wait_for_services(timeout_sec=TIMEOUT_S), f'no parameter services of {name}'
+    return pc
+
+
+def set_remote(executor, pc, name, value, type_=None):
+    """Set one parameter through /<node>/set_parameters, as `ros2 param set` does."""
+    prm = Parameter(name, type_, value) if type_ is not None else Parameter(name, value=value)
+    result = call(executor, pc.set_parameters([prm]))
+    assert len(result.results) == 1
+    return result.results[0]
+
+
+def get_remote(executor, pc, name):
+    result = call(executor, pc.get_parameters([name]))
+    return parameter_value_to_python(result.values[0]), result.values[0].type
+
+
+def dump_remote(executor, pc, node_name):
+    """The node's parameters via list_parameters + get_parameters, as a params-file dict."""
+    names = sorted(call(executor, pc.list_parameters()).result.names)
+    values = call(executor, pc.get_parameters(names)).values
+    return {node_name: {'ros__parameters': {
+        n: parameter_value_to_python(v) for n, v in zip(names, values)}}}
+
+
+# ----------------------------------------------------------------------------- descriptors
+
+def test_descriptor_carries_unit_rule_range_and_read_only():
+    kp = common.descriptor(SCHEMA['mrac_controller']['kp'])
+    assert kp.type == ParameterType.PARAMETER_DOUBLE
+    assert 'rad/s^2' in kp.description and 'must be > 0' in kp.description
+    assert kp.additional_constraints == 'must be > 0'
+    assert not kp.floating_point_range, 'a one-sided bound is the callback\'s job'
+    assert not kp.read_only and not kp.dynamic_typing
+
+    theta = common.descriptor(SCHEMA['mrac_controller']['theta'])
+    (rng,) = theta.floating_point_range
+    assert (rng.from_value, rng.to_value, rng.step) == (-math.pi, math.pi, 0.0)
+
+    substeps = common.descriptor(SCHEMA['plant_sim']['physics_substeps'])
+    assert substeps.type == ParameterType.PARAMETER_INTEGER and substeps.read_only
+    (irng,) = substeps.integer_range
+    assert (irng.from_value, irng.to_value) == (1, 100)
+
+    variant = common.descriptor(SCHEMA['mrac_controller']['variant'])
+    assert variant.type == ParameterType.PARAMETER_STRING
+    assert "'paper'" in variant.additional_constraints
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('key', sorted(NODE_PARAMS))
+def test_declare_from_schema_declares_every_parameter(ros_context, key):
+    node = SchemaNode(key, ros_context)
+    try:
+        assert node.params == defaults(key)
+        for param in NODE_PARAMS[key]:
+            d = node.describe_parameter(param.name)
+            assert d.read_only == param.read_only
+            assert param.rule() in d.description
+            assert node.get_parameter(param.name).value == param.default
+    finally:
+        node.destroy_node()
+
+
+# ----------------------------------------------------------------------------- live changes
+
+@pytest.mark.ros
+def test_live_changes_through_the_parameter_services(graph):
+    context, executor, client = graph
+    node = SchemaNode('mrac_controller', context)
+    executor.add_node(node)
+    try:
+        pc = remote(executor, client, 'mrac_controller')
+
+        # `ros2 param set /mrac_controller kp 4000` sends an INTEGER.
+        r = set_remote(executor, pc, 'kp', 4000, Parameter.Type.INTEGER)
+        assert r.successful, r.reason
+        value, type_ = get_remote(executor, pc, 'kp')
+        assert (value, type_) == (4000.0, ParameterType.PARAMETER_DOUBLE)
+        assert node.params['kp'] == 4000.0 and isinstance(node.params['kp'], float)
+        assert node.applied == [{'kp': 4000.0}]
+
+        r = set_remote(executor, pc, 'kp', 5000.5)
+        assert r.successful, r.reason
+        assert node.applied[-1] == {'kp': 5000.5} and node.params['kp'] == 5000.5
+
+        # One-sided bound: checked by our callback, the reason names parameter and rule.
+        r = set_remote(executor, pc, 'kp', -1.0)
+        assert not r.successful
+        assert r.reason.startswith('kp: ') and 'must be > 0' in r.reason
+
+        # Both bounds: rclpy's range check refuses first, naming the parameter.
+        r = set_remote(executor, pc, 'theta', 10.0)
+        assert not r.successful and 'theta' in r.reason
+
+        # A condition of the method across parameters (SPR: 0 < eta < kv).
+        r = set_remote(executor, pc, 'eta', 250.0)
+        assert not r.successful
+        assert r.reason.startswith('eta: ') and 'kv' in r.reason
+        r = set_remote(executor, pc, 'kv', 20.0)
+        assert not r.successful and r.reason.startswith('eta: ')
+
+        # Choices.
+        r = set_remote(executor, pc, 'variant', 'bogus')
+        assert not r.successful and r.reason.startswith('variant: ')
+
+        # Refusals changed nothing and applied nothing.
+        assert node.params['eta'] == 30.0 and node.params['kv'] == 200.0
+        assert node.get_parameter('eta').value == 30.0
+        assert len(node.applied) == 2
+
+        # An accepted change that makes room for another.
+        assert set_remote(executor, pc, 'kv', 400.0).successful
+        assert set_remote(executor, pc, 'eta', 250.0).successful
+        assert node.applied[-2:] == [{'kv': 400.0}, {'eta': 250.0}]
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+
+
+def _pick(predicate, what):
+    """The first (node key, Param) of the schema that satisfies ``predicate``."""
+    for key in sorted(NODE_PARAMS):
+        for param in NODE_PARAMS[key]:
+            if predicate(param):
+                return key, param
+    pytest.skip(f'the schema has no {what}')
+
+
+@pytest.mark.ros
+def test_read_only_parameter_is_refused(graph):
+    context, executor, client = graph
+    key, param = _pick(lambda p: p.read_only and p.kind == 'double', 'read-only double')
+    node = SchemaNode(key, context)
+    executor.add_node(node)
+    try:
+        pc = remote(executor, client, key)
+        r = set_remote(executor, pc, param.name, float(param.default))
+        assert not r.successful and param.name in r.reason and 'read-only' in r.reason
+        assert node.applied == []
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+
+
+@pytest.mark.ros
+def test_open_bound_and_wrong_type_are_refused(graph):
+    context, executor, client = graph
+    key, param = _pick(lambda p: p.kind == 'double' and not p.read_only and p.hi is not None
+                       and p.lo is not None and p.hi_open, 'settable double with an open upper bound')
+    node = SchemaNode(key, context)
+    executor.add_node(node)
+    try:
+        pc = remote(executor, client, key)
+        # At the edge rclpy's inclusive range lets it through; the schema's rule does not.
+        r = set_remote(executor, pc, param.name, float(param.hi))
+        assert not r.successful and r.reason.startswith(f'{param.name}: ')
+        # A bool is never a number (rclpy's type check refuses it).
+        r = set_remote(executor, pc, param.name, True)
+        assert not r.successful
+        assert node.params[param.name] == param.default and node.applied == []
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+
+
+@pytest.mark.ros
+def test_integral_double_for_an_integer_parameter(graph, tmp_path):
+    context, executor, client = graph
+    key, param = _pick(lambda p: p.kind == 'integer', 'integer parameter')
+    value = param.default       # given as a double; any other value might break a cross-check
+    path = tmp_path / 'int.yaml'
+    path.write_text(yaml.safe_dump({key: {'ros__parameters': {param.name: float(value)}}}),
+                    encoding='utf-8')
+    node = SchemaNode(key, context, cli_args=['--ros-args', '--params-file', str(path)])
+    executor.add_node(node)
+    try:
+        assert node.params[param.name] == value and isinstance(node.params[param.name], int)
+        assert node.get_parameter(param.name).type_ == Parameter.Type.INTEGER
+        if not param.read_only:
+            pc = remote(executor, client, key)
+            r = set_remote(executor, pc, param.name, float(param.default))
+            assert r.successful, r.reason
+            assert get_remote(executor, pc, param.name) == (param.default,
+                                                            ParameterType.PARAMETER_INTEGER)
+            r = set_remote(executor, pc, param.name, 2.5)
+            assert not r.successful
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+
+
+@pytest.mark.ros
+def test_node_check_hook_can_refuse(ros_context):
+    def check(proposed, changes):
+        if proposed['amplitude'] > 0.04:
+            raise ParameterError('amplitude', 'must keep the swing inside the stroke')
+
+    node = SchemaNode('reference_generator', ros_context, check=check)
+    try:
+        (r,) = node.set_parameters([Parameter('amplitude', value=0.05)])
+        assert not r.successful and r.reason == 'amplitude: must keep the swing inside the stroke'
+        (r,) = node.set_parameters([Parameter('amplitude', value=0.02)])
+        assert r.successful and node.applied == [{'amplitude': 0.02}]
+        # Parameters outside the schema (use_sim_time) pass untouched.
+        (r,) = node.set_parameters([Parameter('use_sim_time', value=True)])
+        assert r.successful and node.applied == [{'amplitude': 0.02}]
+    finally:
+        node.destroy_node()
+
+
+# ----------------------------------------------------------------------------- params files
+
+@pytest.mark.ros
+def test_dump_round_trip_through_a_params_file(graph, tmp_path):
+    context, executor, client = graph
+    node = SchemaNode('mrac_controller', context)
+    executor.add_node(node)
+    try:
+        pc = remote(executor, client, 'mrac_controller')
+        assert set_remote(executor, pc, 'kp', 4500, Parameter.Type.INTEGER).successful
+        assert set_remote(executor, pc, 'coulomb_model', 'symmetric').successful
+        assert set_remote(executor, pc, 'fc_min', -12.5).successful
+        dump = dump_remote(executor, pc, 'mrac_controller')
+        expected = dict(node.params)
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+
+    params = dump['mrac_controller']['ros__parameters']
+    assert 'use_sim_time' in params and params['kp'] == 4500.0
+    path = tmp_path / 'dump.yaml'
+    path.write_text(yaml.safe_dump(dump, default_flow_style=False), encoding='utf-8')
+
+    again = SchemaNode('mrac_controller', context,
+                       cli_args=['--ros-args', '--params-file', str(path)])
+    try:
+        assert again.params == expected
+        assert again.params['kp'] == 4500.0 and again.params['coulomb_model'] == 'symmetric'
+        assert again.applied == []
+    finally:
+        again.destroy_node()
+
+
+@pytest.mark.ros
+def test_params_file_integer_for_double_and_bad_values(ros_context, tmp_path):
+    good = tmp_path / 'good.yaml'
+    good.write_text(textwrap.dedent('''\
+        mrac_controller:
+          ros__parameters:
+            kp: 4000
+            kv: 250
+            gamma2: 10
+    '''), encoding='utf-8')
+    node = SchemaNode('mrac_controller', ros_context,
+                      cli_args=['--ros-args', '--params-file', str(good)])
+    try:
+        assert node.params['kp'] == 4000.0 and isinstance(node.params['kp'], float)
+        assert node.get_parameter('kv').type_ == Parameter.Type.DOUBLE
+        assert node.params['gamma2'] == 10.0
+    finally:
+        node.destroy_node()
+
+    # A value against a rule, and one against a condition between parameters.
+    for override, name in ((['-p', 'kp:=-5.0'], 'kp'), (['-p', 'eta:=500.0'], 'eta'),
+                           (['-p', 'theta:=7.0'], 'theta'), (['-p', 'kp:=fast'], 'kp')):
+        with pytest.raises(ParameterError) as info:
+            SchemaNode('mrac_controller', ros_context, name='mrac_controller',
+                       cli_args=['--ros-args', *override])
+        assert info.value.name == name, str(info.value)
+
+
+def _config_files():
+    config = os.path.join(REPO, 'config')
+    paper = os.path.join(config, 'paper.yaml')
+    if not os.path.isfile(paper):
+        return []
+    scenarios = os.path.join(config, 'scenarios')
+    names = sorted(f for f in os.listdir(scenarios) if f.endswith('.yaml')) \
+        if os.path.isdir(scenarios) else []
+    return [[paper]] + [[paper, os.path.join(scenarios, n)] for n in names]
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('files', _config_files() or [pytest.param(None, marks=pytest.mark.skip(
+    reason='config/paper.yaml not written yet'))],
+    ids=lambda files: '+'.join(os.path.basename(f) for f in files) if files else 'none')
+def test_config_files_load_into_real_nodes(ros_context, files):
+    args = ['--ros-args']
+    for f in files:
+        args += ['--params-file', f]
+    for key in sorted(NODE_PARAMS):
+        node = SchemaNode(key, ros_context, cli_args=args)
+        node.destroy_node()
+
+
+# ----------------------------------------------------------------------------- messages
+
+def _msg(label, data):
+    msg = Float64MultiArray()
+    if label is not None:
+        msg.layout.dim = [MultiArrayDimension(label=label, size=len(data), stride=len(data))]
+    msg.data = data
+    return msg
+
+
+def test_make_msg_layout_and_reuse():
+    msg = common.make_msg(contract.MRAC_STATE)
+    (dim,) = msg.layout.dim
+    assert dim.label == 't,xm,xm_dot,xm_ddot,e,e_dot,e1,fv_hat,fcpos_hat,fcneg_hat'
+    assert dim.size == dim.stride == 10 and msg.layout.data_offset == 0
+    assert list(msg.data) == [0.0] * 10
+    msg.data = array.array('d', range(10))
+    assert list(msg.data) == [float(i) for i in range(10)]
+    msg.data = [0.5] * 10
+    assert list(msg.data) == [0.5] * 10
+    for topic in contract.TOPICS:
+        m = common.make_msg(topic)
+        assert common.InputCheck(topic)(m) == (0.0,) * len(contract.FIELDS[topic])
+
+
+class _Logger:
+    def __init__(self):
+        self.warnings = []
+
+    def warning(self, message, **kwargs):
+        self.warnings.append(message)
+
+
+def test_input_check_drops_and_counts():
+    log = _Logger()
+    check = common.InputCheck(contract.STATE, log, throttle_s=1.0)
+    good = [0.001, 0.01, 0.0, 0.0, 4e5, 3e5]
+    assert check(_msg(contract.label(contract.STATE), good)) == tuple(good)
+    assert check(_msg('t,x', good)) is None
+    assert check(_msg(None, good)) is None
+    assert check(_msg(contract.label(contract.STATE), good[:5])) is None
+    assert check(_msg(contract.label(contract.STATE), good[:5] + [math.nan])) is None
+    assert check(_msg(contract.label(contract.STATE), [math.inf] + good[1:])) is None
+    assert check(_msg(contract.label(contract.STATE), good[:2] + [-math.inf] + good[3:])) is None
+    assert check.drops == {'label': 2, 'size': 1, 'non_finite': 3}
+    assert check.dropped == 6 and check.accepted == 1
+    # Throttled: one warning for the burst, naming the topic and the reason.
+    assert len(log.warnings) == 1
+    assert log.warnings[0].startswith('/pneumrac/state: ') and "label 't,x'" in log.warnings[0]
+
+    check.throttle_s = 0.0
+    check(_msg(contract.label(contract.STATE), good[:1] + [math.nan] + good[2:]))
+    assert 'non-finite x' in log.warnings[-1] and '5 more dropped' in log.warnings[-1]
+
+
+@pytest.mark.ros
+def test_input_check_with_a_node_logger(ros_context):
+    node = Node('input_check_test', context=ros_context)
+    try:
+        check = common.InputCheck(contract.REFERENCE, node.get_logger())
+        assert check(_msg('t,r', [0.0, math.nan])) is None
+        assert check(_msg('t,r', [0.0, 0.01])) == (0.0, 0.01)
+    finally:
+        node.destroy_node()
+
+
+def test_qos_profiles():
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+    assert common.STATE_QOS.reliability == ReliabilityPolicy.RELIABLE
+    assert common.STATE_QOS.depth == 10
+    assert common.COMMAND_QOS.reliability == ReliabilityPolicy.RELIABLE
+    assert common.LATCHED_QOS.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert common.LATCHED_QOS.depth == 1
+
+
+def test_user_args_removes_ros_args():
+    argv = ['prog', '--scenario', 'step', '--ros-args', '-p', 'kp:=1.0', '--', '--out', 'x']
+    assert common.user_args(argv) == ['--scenario', 'step', '--out', 'x']
+
+
+# ----------------------------------------------------------------------------- run()
+
+NODE_SCRIPT = '''\
+import sys
+from rclpy.node import Node
+from std_msgs.msg import String
+from pneumrac_ros.nodes import common
+
+MARKER = sys.argv[1]
+STOP_AFTER = int(sys.argv[2])
+
+
+class Probe(Node):
+    def __init__(self):
+        super().__init__('mrac_controller')
+        self.params = common.declare_from_schema(self, 'mrac_controller')
+        self.pub = self.create_publisher(String, 'probe_status', common.STATE_QOS)
+        self.ticks = 0
+        self.create_timer(0.01, self.tick)
+
+    def tick(self):
+        self.ticks += 1
+        self.pub.publish(String(data='running'))
+        if self.ticks == 1:
+            with open(MARKER, 'w') as f:
+                f.write('spinning\\n')
+        if STOP_AFTER and self.ticks >= STOP_AFTER:
+            common.request_stop()
+
+    def on_shutdown(self):
+        self.pub.publish(String(data=f"safe kp={self.params['kp']:g}"))
+        self.pub.wait_for_all_acked()
+        with open(MARKER, 'a') as f:
+            f.write('on_shutdown\\n')
+
+
+sys.exit(common.run(Probe, executor=sys.argv[3]))
+'''
+
+
+def _start(tmp_path, stop_after=0, executor='events', extra=()):
+    script = tmp_path / 'probe_node.py'
+    script.write_text(NODE_SCRIPT, encoding='utf-8')
+    marker = tmp_path / 'marker.txt'
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(marker), str(stop_after), executor, *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=str(tmp_path))
+    return proc, marker
+
+
+def _wait_for(path, text, proc, timeout=TIMEOUT_S):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if path.exists() and text in path.read_text():
+            return
+        if proc.poll() is not None:
+            pytest.fail(f'node exited early ({proc.returncode}):\n{proc.stdout.read()}')
+        time.sleep(0.05)
+    proc.kill()
+    pytest.fail(f'node never wrote {text!r}:\n{proc.communicate()[0]}')
+
+
+def _listen(context, executor):
+    from std_msgs.msg import String
+    got = []
+    node = Node('probe_listener', context=context)
+    node.create_subscription(String, 'probe_status', lambda m: got.append(m.data),
+                             common.STATE_QOS)
+    executor.add_node(node)
+    return node, got
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('sig,executor', [
+    (signal.SIGINT, 'events'), (signal.SIGTERM, 'events'), (signal.SIGINT, 'single')])
+def test_run_exits_0_on_signal_after_on_shutdown(ros_context, tmp_path, sig, executor):
+    ex = SingleThreadedExecutor(context=ros_context)
+    listener, got = _listen(ros_context, ex)
+    proc, marker = _start(tmp_path, executor=executor)
+    try:
+        _wait_for(marker, 'spinning', proc)
+        spin_until(ex, lambda: got)      # matched both ways: messages flow
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=TIMEOUT_S)
+        assert proc.returncode == 0, out
+        assert 'Traceback' not in out, out
+        assert 'on_shutdown' in marker.read_text()
+        # The safe-state message of on_shutdown() really left the process.
+        spin_until(ex, lambda: got[-1] != 'running')
+        assert got[-1] == 'safe kp=4000' and set(got[:-1]) == {'running'}
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        ex.shutdown()
+        listener.destroy_node()
+
+
+@pytest.mark.ros
+def test_run_request_stop_and_bad_parameters(ros_domain, tmp_path):
+    proc, marker = _start(tmp_path, stop_after=20)
+    out, _ = proc.communicate(timeout=TIMEOUT_S)
+    assert proc.returncode == 0, out
+    assert marker.read_text().splitlines() == ['spinning', 'on_shutdown']
+
+    proc, marker = _start(tmp_path, extra=['--ros-args', '-p', 'eta:=500.0'])
+    out, _ = proc.communicate(timeout=TIMEOUT_S)
+    assert proc.returncode == 1, out
+    assert 'eta: must satisfy 0 < eta < kv' in out and 'Traceback' not in out, out
