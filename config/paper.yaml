@@ -2,9 +2,12 @@
 # leaves open. A ROS 2 params file: each node reads its own section.
 # Every value's source is in its parameter description (`ros2 param describe`)
 # and in pneumrac_ros/core/params.py. Floats are written as floats.
+/**:
+  ros__parameters:
+    mode: lockstep                  # or realtime (config/realtime.yaml): every node the same
+    duration: 10.0            # s of sample time: the plant stops, the run ends
 plant_sim:
   ros__parameters:
-    mode: lockstep
     rate_hz: 1000.0
     physics_substeps: 10
     supply_pressure: 652200.0       # Table 1
@@ -86,4 +89,3 @@ reference_generator:
     offset: 0.0
     frequency: 0.25
     start_time: 0.5
-    duration: 10.0

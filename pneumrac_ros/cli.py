@@ -185,8 +185,13 @@ def _bringup(argv):
     return bringup.main(argv)
 
 
+def _emulate_device(argv):
+    from .hw import emulator
+    return emulator.main(argv)
+
+
 # Sub-commands with their own argument parsing (they accept --ros-args).
-EXTERNAL = {'bringup': _bringup}
+EXTERNAL = {'bringup': _bringup, 'emulate-device': _emulate_device}
 
 
 if __name__ == '__main__':

@@ -37,7 +37,18 @@ def test_every_scenario_overlays_paper_yaml(path):
         doc = yaml.safe_load(f)
     for node, body in doc.items():
         for name, value in body['ros__parameters'].items():
-            assert values[node][name] == value
+            for target in _targets(node, name):
+                assert values[target][name] == value
+
+
+def _targets(key, name):
+    """The nodes a params-file section applies to: its own, or (/**) all that declare ``name``."""
+    node = key.lstrip('/')
+    if node == '**':
+        targets = [n for n in P.NODE_PARAMS if name in P.SCHEMA[n]]
+        assert targets, f'/** sets {name}, which no node declares'
+        return targets
+    return [node]
 
 
 def test_floats_are_written_as_floats_in_every_config_file():
@@ -47,8 +58,9 @@ def test_floats_are_written_as_floats_in_every_config_file():
             doc = yaml.safe_load(f)
         for node, body in doc.items():
             for name, value in body['ros__parameters'].items():
-                if P.SCHEMA[node][name].kind == 'double':
-                    assert isinstance(value, float), f'{path}: {node}.{name} = {value!r}'
+                for target in _targets(node, name):
+                    if P.SCHEMA[target][name].kind == 'double':
+                        assert isinstance(value, float), f'{path}: {node}.{name} = {value!r}'
 
 
 def _write(tmp_path, text, name='bad.yaml'):

@@ -86,11 +86,11 @@ def test_report_no_ros_two_short_scenarios(tmp_path, capsys):
 
 
 def _fake_bringup(monkeypatch, func):
-    module = types.ModuleType('pneumrac_ros.nodes.bringup')
+    module = types.ModuleType('pneumrac_ros.nodes.processes')
     if func is not None:
         module.run_scenario_to_bag = func
     import pneumrac_ros.nodes   # the package must exist for the relative import
-    monkeypatch.setitem(sys.modules, 'pneumrac_ros.nodes.bringup', module)
+    monkeypatch.setitem(sys.modules, 'pneumrac_ros.nodes.processes', module)
 
 
 def test_report_ros_column_through_the_hook(tmp_path, monkeypatch):

@@ -1,5 +1,8 @@
 # Section 5.1, Fig. 4a: actuation-force tracking, 1 Hz sine, rod fixed mid-stroke.
 # The reference generator drives the force controller directly (no MRAC).
+/**:
+  ros__parameters:
+    duration: 5.0
 plant_sim:
   ros__parameters:
     clamp_rod: true
@@ -13,4 +16,3 @@ reference_generator:
     offset: 0.0
     frequency: 1.0
     start_time: 0.5
-    duration: 5.0

@@ -1,4 +1,7 @@
 # Section 5.1, Fig. 4b: actuation-force tracking, 20 Hz sine, rod fixed mid-stroke.
+/**:
+  ros__parameters:
+    duration: 3.0
 plant_sim:
   ros__parameters:
     clamp_rod: true
@@ -12,4 +15,3 @@ reference_generator:
     offset: 0.0
     frequency: 20.0
     start_time: 0.5
-    duration: 3.0

@@ -1,5 +1,8 @@
 # Section 5.3.2, Fig. 9: 0.5 Hz sine, 60 mm, with the unmodelled 0.73 kg payload
 # (the heading says 0.5 Hz; the caption says 1 Hz: we follow the heading).
+/**:
+  ros__parameters:
+    duration: 10.0
 plant_sim:
   ros__parameters:
     initial_position: 0.0
@@ -15,4 +18,3 @@ reference_generator:
     offset: 0.0
     frequency: 0.5
     start_time: 0.5
-    duration: 10.0

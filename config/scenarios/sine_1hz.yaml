@@ -1,4 +1,7 @@
 # Section 5.2.3, Fig. 7: 1 Hz sine, 60 mm (-30 <-> +30 mm).
+/**:
+  ros__parameters:
+    duration: 10.0
 plant_sim:
   ros__parameters:
     initial_position: 0.0
@@ -9,4 +12,3 @@ reference_generator:
     offset: 0.0
     frequency: 1.0
     start_time: 0.5
-    duration: 10.0

@@ -1,4 +1,7 @@
 # sine_1hz with the published law: variant paper, Table 3 gains as printed (gamma2 = gamma3 = 50), u_eq at gamma = 1.
+/**:
+  ros__parameters:
+    duration: 10.0            # s of sample time: the plant stops, the run ends
 plant_sim:
   ros__parameters:
     initial_position: 0.0
@@ -17,4 +20,3 @@ reference_generator:
     offset: 0.0
     frequency: 1.0
     start_time: 0.5
-    duration: 10.0

@@ -1,4 +1,7 @@
 # step_60mm with the published law: variant paper, Table 3 gains as printed (gamma2 = gamma3 = 50), u_eq at gamma = 1.
+/**:
+  ros__parameters:
+    duration: 20.0            # s of sample time: the plant stops, the run ends
 plant_sim:
   ros__parameters:
     initial_position: -0.03
@@ -17,4 +20,3 @@ reference_generator:
     offset: 0.0
     frequency: 0.25
     start_time: 0.5
-    duration: 20.0

@@ -3,6 +3,9 @@
 # M = 1.05 kg. The controller starts from the friction it learnt without the part
 # (about 4 N each way, what step_60mm converges to), as on a machine that has been
 # running before it grasps: the figure of interest is how the estimates move.
+/**:
+  ros__parameters:
+    duration: 20.0
 plant_sim:
   ros__parameters:
     initial_position: -0.03
@@ -18,4 +21,3 @@ reference_generator:
     offset: 0.0
     frequency: 0.25
     start_time: 0.5
-    duration: 20.0

@@ -1,5 +1,8 @@
 # The ablation where it matters: one symmetric Coulomb parameter cannot carry the
 # unmodelled gravity offset of the payload (step_60mm_payload with coulomb_model symmetric).
+/**:
+  ros__parameters:
+    duration: 20.0
 plant_sim:
   ros__parameters:
     initial_position: -0.03
@@ -16,4 +19,3 @@ reference_generator:
     offset: 0.0
     frequency: 0.25
     start_time: 0.5
-    duration: 20.0

@@ -1,4 +1,7 @@
 # Section 4's ablation: one symmetric Coulomb parameter instead of F_cpos, F_cneg.
+/**:
+  ros__parameters:
+    duration: 20.0
 plant_sim:
   ros__parameters:
     initial_position: -0.03
@@ -12,4 +15,3 @@ reference_generator:
     offset: 0.0
     frequency: 0.25
     start_time: 0.5
-    duration: 20.0

@@ -43,6 +43,16 @@ def cmd_report(args):
     return 0
 
 
+def cmd_demo(args):
+    """The README's main job: every experiment, offline and through the ROS nodes."""
+    import time
+    from .report import make_report
+    out = args.out or f'results/demo-{time.strftime("%Y%m%d-%H%M%S")}'
+    path = make_report(out=out, scenarios=args.scenarios, ros=True, jobs=args.jobs)
+    print(f'report: {path}')
+    return 0
+
+
 def _positive_int(text):
     try:
         value = int(text)
@@ -113,3 +123,15 @@ def register(subparsers):
     p.add_argument('--overwrite', action='store_true',
                    help="replace the bags of an earlier report in DIR")
     p.set_defaults(func=cmd_report)
+
+    p = subparsers.add_parser(
+        'demo', help="the paper's experiments offline and through the ROS nodes, with report",
+        description='Run every scenario offline and through the ROS nodes (lockstep, '
+                    'separate processes), write bags, metrics, figures and report.md to a '
+                    'new folder, and print its path.')
+    p.add_argument('--out', metavar='DIR', help='output folder (default: results/demo-TIMESTAMP)')
+    p.add_argument('--scenarios', nargs='+', metavar='NAME',
+                   help='scenarios to run (default: all of config/scenarios)')
+    p.add_argument('--jobs', type=_positive_int, metavar='N',
+                   help='offline worker processes (default: CPU count)')
+    p.set_defaults(func=cmd_demo)

@@ -178,7 +178,7 @@ def _expected_duration(name, override):
 def _ros_hook():
     """(run_scenario_to_bag, '') or (None, why it is not available)."""
     try:
-        from ..nodes.bringup import run_scenario_to_bag
+        from ..nodes.processes import run_scenario_to_bag
     except ImportError as err:
         return None, f'ROS bring-up not available ({_one_line(err)})'
     return run_scenario_to_bag, ''

@@ -208,7 +208,9 @@ class MracController:
 
     def _adapt(self, dt, xdot, s1, s2, e, e1, symmetric, extended):
         p = self.params
-        if extended and (self.hold or p['freeze_adaptation'] or abs(e1) < p['e1_dead_zone']
+        if self.hold:  # the node's watchdog: a safety hold in every variant
+            return
+        if extended and (p['freeze_adaptation'] or abs(e1) < p['e1_dead_zone']
                          or abs(e) > p['adapt_error_max']):
             return
         k = dt * e1 / p['mass']

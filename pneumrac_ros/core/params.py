@@ -149,8 +149,15 @@ PLANT_PARAMS = [
     _p('lockstep_timeout_s', 1.0, 'Lockstep: wall time to wait for the valve command of a step '
        'before holding the last one (counted, logged)', 's', lo=0.0, lo_open=True),
     _p('start_timeout_s', 10.0, 'Wall time to wait for peers to connect before stepping anyway', 's', lo=0.0),
+    _p('state_subscribers', 3, 'Lockstep: start stepping once this many subscribers of the state are '
+       'matched (3: reference generator, MRAC, force controller; add one per separately started '
+       'recorder or observer that must not miss the start), or after start_timeout_s', '',
+       lo=1, hi=100, read_only=True),
     _p('clock_decimation', 10, 'Publish /clock every N steps (1 = every step); the loop itself '
        'uses the sample time in element 0', '', lo=1, hi=100000, read_only=True),
+    _p('duration', 0.0, 'End of the experiment in sample time: the plant stops stepping (a standalone '
+       'plant_sim then exits); 0 = run until stopped. The scenario files set it for every node with /**',
+       's', lo=0.0),
     _p('publish_truth', True, 'Publish the noise-free plant state on /pneumrac/plant/truth', '',
        read_only=True),
     *_gas_and_geometry(plant=True),
@@ -194,6 +201,9 @@ PLANT_PARAMS = [
 ]
 
 FORCE_PARAMS = [
+    _p('mode', 'lockstep', 'Timing of the loop (set for every node with /**): lockstep computes step k '
+       'when the inputs stamped k are all here; realtime computes on each state with the latest inputs',
+       '', choices=('lockstep', 'realtime'), read_only=True),
     _p('kappa', 4.3 * MM2, 'Sliding-mode robustness gain kappa (Table 2, read as 4.3 mm^2)', 'm^2', lo=0.0),
     _p('phi', 26.0, 'Boundary-layer thickness phi (Table 2: 26000 mN)', 'N', lo=0.0, lo_open=True),
     *_gas_and_geometry(),
@@ -204,6 +214,9 @@ FORCE_PARAMS = [
 ]
 
 MRAC_PARAMS = [
+    _p('mode', 'lockstep', 'Timing of the loop (set for every node with /**): lockstep computes step k '
+       'when the inputs stamped k are all here; realtime computes on each state with the latest inputs',
+       '', choices=('lockstep', 'realtime'), read_only=True),
     _p('variant', 'extended', "'paper': Eq. 20 and 36 exactly as published; 'extended': plus "
        'projection, e1 dead zone, freeze and the at-rest remedy (README)', '',
        choices=('paper', 'extended')),
@@ -269,11 +282,137 @@ REFERENCE_PARAMS = [
     _p('duration', 10.0, 'Length of the experiment in sample time; 0 = endless', 's', lo=0.0),
 ]
 
+HARDWARE_BRIDGE_PARAMS = [
+    # -- the UDP link (docs/protocol.md); structural
+    _p('bind_address', '127.0.0.1', 'Local IPv4 address the bridge receives device frames on '
+       '(loopback by default; on a rig, the address of the interface facing the I/O device)', '',
+       read_only=True),
+    _p('bind_port', 5005, 'Local UDP port the bridge receives device frames on', '', lo=1, hi=65535,
+       read_only=True),
+    _p('device_address', '127.0.0.1', 'IPv4 address (or host name) of the I/O device: frames from any '
+       'other source are dropped and counted, commands go there', '', read_only=True),
+    _p('device_port', 5006, 'UDP port of the I/O device: the source port of its frames and the '
+       'destination of the commands', '', lo=1, hi=65535, read_only=True),
+    _p('rate_hz', 1000.0, 'Sample rate of the device (sensor frames per second, design.md 3); the '
+       'period of the velocity and acceleration filters', 'Hz', lo=10.0, hi=20000.0, read_only=True),
+    _p('heartbeat_period_s', 0.1, 'Period of the bridge heartbeat frames (protocol: 10 Hz)', 's',
+       lo=0.001, hi=10.0, read_only=True),
+    # -- watchdogs (wall time)
+    _p('sensor_timeout_s', 0.05, 'No sensor frame for this long: stop publishing the state, fault '
+       'sensor_timeout, safe state (50 periods at 1 kHz; a pneumatic axis at 0.5 m/s moves 25 mm '
+       'in that time)', 's', lo=0.001, hi=10.0),
+    _p('command_timeout_s', 0.1, 'No valve command from the controllers for this long: fault '
+       'command_timeout, safe state (as the controllers\' own watchdog_s)', 's', lo=0.001, hi=10.0),
+    # -- calibration (design.md 5; structural, a change would jump the state)
+    _p('position_gain', 0.01, 'Potentiometer scale: Midori LP-100F, 100 mm electrical stroke across '
+       'its 0-10 V supply (x = (V - position_zero_voltage) * position_gain; negative for a '
+       'reversed mounting)', 'm/V', lo=-1.0, hi=1.0, read_only=True),
+    _p('position_zero_voltage', 5.0, 'Potentiometer voltage at x = 0, mid-stroke (half the 10 V '
+       'supply)', 'V', lo=-15.0, hi=15.0, read_only=True),
+    _p('pressure_a_gain', 1.0e5, 'Chamber a transducer scale: Festo SDE-16-10V/20mA, 0-10 bar gauge '
+       'on 0-10 V (p = pressure_a_offset + pressure_a_gain * V)', 'Pa/V', lo=0.0, lo_open=True,
+       read_only=True),
+    _p('pressure_a_offset', 101000.0, 'Chamber a absolute pressure at 0 V: the atmospheric pressure '
+       'the gauge reading adds to (P_atm, Table 1)', 'Pa', lo=0.0, read_only=True),
+    _p('pressure_b_gain', 1.0e5, 'Chamber b transducer scale (SDE-16-10V/20mA, as chamber a)', 'Pa/V',
+       lo=0.0, lo_open=True, read_only=True),
+    _p('pressure_b_offset', 101000.0, 'Chamber b absolute pressure at 0 V (P_atm, Table 1)', 'Pa',
+       lo=0.0, read_only=True),
+    _p('sensor_voltage_min', -0.2, 'Lowest plausible channel voltage; below it the channel counts as '
+       'broken (wire break, sensor unpowered): fault sensor_range, safe state', 'V', lo=-15.0, hi=15.0),
+    _p('sensor_voltage_max', 10.5, 'Highest plausible channel voltage (LP-100F and SDE-16 give '
+       '0-10 V); above it: fault sensor_range, safe state', 'V', lo=-15.0, hi=15.0),
+    # -- valve (Festo MPYE-5-M5-010-B: 0-10 V input, 5 V = spool centred)
+    _p('valve_min_voltage', 0.0, 'Commanded valve voltages are clipped to at least this (MPYE-5 '
+       'input range 0-10 V)', 'V', lo=-10.0, hi=10.0),
+    _p('valve_max_voltage', 10.0, 'Commanded valve voltages are clipped to at most this', 'V',
+       lo=-10.0, hi=10.0),
+    _p('valve_null_voltage', 5.0, 'Valve input of the safe state: spool centred, both chambers shut '
+       '(MPYE-5: 5 V); sent with the SAFE flag, the device applies its own null', 'V',
+       lo=-10.0, hi=10.0, read_only=True),
+    # -- soft limits (safety)
+    _p('soft_position_min', -0.045, 'Measured position below this: fault position_limit, safe state '
+       '(5 mm inside the end stop at -stroke/2 of the SLT-16-100)', 'm', lo=-1.0, hi=1.0),
+    _p('soft_position_max', 0.045, 'Measured position above this: fault position_limit, safe state '
+       '(5 mm inside the end stop at +stroke/2)', 'm', lo=-1.0, hi=1.0),
+    _p('pressure_max', 750000.0, 'Either chamber above this absolute pressure: fault pressure_limit, '
+       'safe state (supply is 652.2 kPa abs, Table 1; the SDE-16 range ends at 1.1 MPa abs)', 'Pa',
+       lo=0.0, lo_open=True),
+    # -- the sensor model's filters (section 5), applied at the frame rate
+    _p('velocity_filter_hz', 33.0, 'Velocity differentiating filter roll-off (section 5; plant_sim\'s '
+       'velocity_filter_hz)', 'Hz', lo=0.1, read_only=True),
+    _p('acceleration_filter_hz', 30.0, 'Acceleration differentiating filter roll-off (section 5; '
+       'plant_sim\'s acceleration_filter_hz)', 'Hz', lo=0.1, read_only=True),
+    _p('gap_fill_max', 50, 'Lost sensor frames are filled by linear interpolation for the filters up '
+       'to this many periods; a longer gap restarts them at rest', '', lo=1, hi=100000, read_only=True),
+]
+
+# The recorder and player (bag_recorder, bag_player): structural, set at start-up.
+BAG_RECORDER_PARAMS = [
+    _p('path', '', 'Bag folder to create (must not exist); empty: pneumrac_YYYY_MM_DD-HH_MM_SS in '
+       'the working directory', '', read_only=True),
+    _p('storage', 'mcap', 'Storage format of the bag (mcap: the Jazzy default)', '',
+       choices=('mcap', 'sqlite3'), read_only=True),
+    _p('version', 9, 'rosbag2 metadata version (9: Jazzy; 8: readable by older distributions)', '',
+       lo=8, hi=9, read_only=True),
+    _p('topics', '', 'Comma-separated topics to record; empty: every topic of the contract '
+       '(relative, so they follow the namespace) and /parameter_events. Types of topics outside '
+       'that set are taken from the ROS graph once a publisher appears', '', read_only=True),
+    _p('qos_depth', 5000, 'Depth of each reliable subscription queue (5 s of a 1 kHz topic '
+       'buffered if the recorder falls behind)', '', lo=1, hi=1000000, read_only=True),
+    _p('flush_period_s', 0.5, 'Every this long the buffered messages are handed to the storage file '
+       '(MCAP chunk closed, sqlite3 transaction committed): a SIGKILL loses at most this much, '
+       'and `pneumrac bag repair` recovers the rest', 's', lo=0.01, hi=1.0, read_only=True),
+    _p('max_bag_duration', 0.0, 'Start a new storage file when the current one spans this much '
+       'receive time (ros2 bag record --max-bag-duration); 0: no split by duration', 's',
+       lo=0.0, read_only=True),
+    _p('max_bag_size', 0, 'Start a new storage file when the current one holds about this many bytes '
+       '(ros2 bag record --max-bag-size); 0: no split by size', 'bytes', lo=0, read_only=True),
+]
+
+BAG_PLAYER_PARAMS = [
+    _p('bag', '', 'Bag folder (or single .mcap/.db3 file) to play; required', '', read_only=True),
+    _p('rate', 1.0, 'Playback rate factor (2.0: twice as fast as recorded)', '', lo=0.0,
+       lo_open=True, hi=1000.0, read_only=True),
+    _p('start_offset', 0.0, 'Skip this much of the bag from its first message (log time)', 's',
+       lo=0.0, read_only=True),
+    _p('loop', False, 'Play the bag again from start_offset each time it ends', '', read_only=True),
+    _p('topics', '', 'Comma-separated bag topics to play; empty: every topic of the bag but '
+       '/parameter_events', '', read_only=True),
+    _p('remap', '', "Comma-separated 'bag_topic:=published_name' pairs (ROS remapping rules of "
+       '--ros-args -r apply on top)', '', read_only=True),
+    _p('clock', 'none', "Publish /clock from the bag: 'sample_time' (element 0, t, of the played "
+       "pneumrac messages) or 'log_time' (the bag's receive times)", '',
+       choices=('none', 'sample_time', 'log_time'), read_only=True),
+    _p('clock_period_s', 0.01, 'Smallest step of the published /clock, in bag time (0: with every '
+       'message)', 's', lo=0.0, read_only=True),
+    _p('wait_for_subscribers', 0, 'Before playing, wait until every played topic has at least this '
+       'many matched subscriptions (or wait_timeout_s passes)', '', lo=0, hi=1000, read_only=True),
+    _p('wait_timeout_s', 10.0, 'Longest wait for wait_for_subscribers; then play anyway (warned)',
+       's', lo=0.0, read_only=True),
+    _p('order', 'log_time', "Play order: 'log_time' (as received by the recorder) or 'sample_time' "
+       '(pneumrac messages by element 0, t, then as received: messages of one step stay before '
+       'those of the next even where receive order across topics differed); lockstep_topics '
+       "implies 'sample_time'", '', choices=('log_time', 'sample_time'), read_only=True),
+    _p('lockstep_topics', '', 'Comma-separated output topics (Float64MultiArray, element 0 = t) '
+       'of the nodes fed: before the first message of a new sample time the player waits until '
+       'each has answered the previous one (lockstep replay: nothing is played faster than the '
+       'nodes compute, however busy the machine; rate still bounds the pace); empty: off', '',
+       read_only=True),
+    _p('step_timeout_s', 1.0, 'Lockstep replay: longest wait for the answers of one sample time; '
+       'then the player goes on (counted, warned)', 's', lo=0.0, lo_open=True, read_only=True),
+    _p('qos_depth', 1000, 'Depth of each publisher (reliable, keep last)', '', lo=1, hi=1000000,
+       read_only=True),
+]
+
 NODE_PARAMS = {
     'plant_sim': PLANT_PARAMS,
     'force_controller': FORCE_PARAMS,
     'mrac_controller': MRAC_PARAMS,
     'reference_generator': REFERENCE_PARAMS,
+    'hardware_bridge': HARDWARE_BRIDGE_PARAMS,
+    'bag_recorder': BAG_RECORDER_PARAMS,
+    'bag_player': BAG_PLAYER_PARAMS,
 }
 
 SCHEMA = {node: {p.name: p for p in params} for node, params in NODE_PARAMS.items()}
@@ -303,6 +442,31 @@ def cross_check(node, values, source=''):
                                  source)
         if not values['atmospheric_pressure'] < values['supply_pressure']:
             raise ParameterError('supply_pressure', 'must exceed atmospheric_pressure', source)
+    if node == 'hardware_bridge':
+        if not values['soft_position_min'] < values['soft_position_max']:
+            raise ParameterError('soft_position_min', 'must be smaller than soft_position_max', source)
+        if not values['valve_min_voltage'] <= values['valve_null_voltage'] <= values['valve_max_voltage']:
+            raise ParameterError('valve_null_voltage', 'must lie within valve_min_voltage .. '
+                                 'valve_max_voltage (the safe state must be a valid command)', source)
+        if not values['valve_min_voltage'] < values['valve_max_voltage']:
+            raise ParameterError('valve_min_voltage', 'must be smaller than valve_max_voltage', source)
+        if not values['sensor_voltage_min'] < values['sensor_voltage_max']:
+            raise ParameterError('sensor_voltage_min', 'must be smaller than sensor_voltage_max', source)
+        if values['position_gain'] == 0.0:
+            raise ParameterError('position_gain', 'must not be 0 (the position would not depend on the '
+                                 'potentiometer)', source)
+        period = 1.0 / values['rate_hz']
+        for name in ('sensor_timeout_s', 'command_timeout_s'):
+            if not values[name] > 2.0 * period:
+                raise ParameterError(name, f'must exceed two sample periods (2/rate_hz = {2.0 * period:g} s): '
+                                     'one late frame must not trip the watchdog', source)
+        if not values['bind_address'] or not values['device_address']:
+            raise ParameterError('device_address', 'bind_address and device_address must not be empty',
+                                 source)
+        if (values['bind_address'], values['bind_port']) == (values['device_address'],
+                                                             values['device_port']):
+            raise ParameterError('device_port', 'the device endpoint must differ from the bridge\'s own '
+                                 '(bind_address:bind_port)', source)
     if node == 'reference_generator':
         if values['waveform'] == 'file' and not values['file']:
             raise ParameterError('file', "waveform 'file' needs a CSV path in 'file'", source)

@@ -72,7 +72,9 @@ def run(params, duration=None, topics=None):
         if loop.force_target:
             fd, fd_dot = r, r_dot
         else:
-            mo = mrac.step(dt if k else 0.0, x, xdot, xddot, r, r_dot)
+            # The MRAC sees the reference as the topic carries it, t and r (held between
+            # samples), as the mrac_controller node does: no r_dot.
+            mo = mrac.step(dt if k else 0.0, x, xdot, xddot, r)
             fd, fd_dot = mo.fd, mo.fd_dot
             if rows_ref is not None:
                 rows_ref[k] = (t, r)

@@ -1,0 +1,114 @@
+"""Simulated closed loop: plant_sim, force_controller, mrac_controller and reference_generator,
+each in its own process (a full ROS 2 Jazzy install: ``ros2 launch pneumrac_ros sim.launch.py``).
+
+    ros2 launch pneumrac_ros sim.launch.py scenario:=step_60mm
+    ros2 launch pneumrac_ros sim.launch.py params_file:=/path/to/my.yaml scenario:=/path/to/overlay.yaml
+
+Launch arguments:
+
+- ``params_file``: the base ROS 2 params file (default: the package's config/paper.yaml);
+- ``scenario``: a scenario name from config/scenarios/ (``step_60mm``, ``sine_1hz``, ...)
+  or a path to a params file, overlaid on ``params_file`` (default: none);
+- ``namespace``: a namespace for all four nodes (the topics are relative, so they
+  move with it; default: none). The params files are keyed by plain node names,
+  which rcl would not match to a namespaced node, so with a namespace each node's
+  sections (its own and ``/**``) are read here and handed over as values;
+- ``record``: also start ``bag_recorder`` (default true; ``record:=false`` to skip),
+  writing to ``bag`` (default: a timestamped folder); the plant then waits for it
+  too, so the bag starts at step 0;
+- ``use_sim_time``: the controllers and the reference generator follow ``/clock``
+  (published by plant_sim in lockstep mode; default false: the loop itself runs on
+  the sample time carried in every message).
+
+The run ends when plant_sim exits; the others are then shut down.
+"""
+
+import os
+
+import yaml
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+PACKAGE = 'pneumrac_ros'
+NODES = ('plant_sim', 'force_controller', 'mrac_controller', 'reference_generator')
+
+
+def _params_files(context):
+    share = FindPackageShare(PACKAGE).perform(context)
+    base = LaunchConfiguration('params_file').perform(context)
+    files = [base or os.path.join(share, 'config', 'paper.yaml')]
+    scenario = LaunchConfiguration('scenario').perform(context)
+    if scenario:
+        if os.sep in scenario or scenario.endswith(('.yaml', '.yml')):
+            files.append(scenario)
+        else:
+            files.append(os.path.join(share, 'config', 'scenarios', scenario + '.yaml'))
+    for f in files:
+        if not os.path.isfile(f):
+            raise RuntimeError(f'sim.launch.py: no such params file: {f}')
+    return files
+
+
+def _sections(files, name):
+    """The ros__parameters of node ``name`` (its own keys and ``/**``), one dict per file."""
+    out = []
+    for f in files:
+        with open(f, encoding='utf-8') as stream:
+            doc = yaml.safe_load(stream) or {}
+        values = {}
+        for key in ('/**', '**', name, '/' + name):
+            values.update((doc.get(key) or {}).get('ros__parameters') or {})
+        out.append(values)
+    return out
+
+
+def _nodes(context):
+    files = _params_files(context)
+    namespace = LaunchConfiguration('namespace').perform(context)
+    sim_time = LaunchConfiguration('use_sim_time').perform(context).lower() in ('true', '1', 'yes')
+    actions = []
+    record = LaunchConfiguration('record').perform(context).lower() in ('true', '1', 'yes')
+    for name in NODES:
+        parameters = _sections(files, name) if namespace else list(files)
+        if name == 'plant_sim' and record:
+            parameters.append({'state_subscribers': 4})
+        if name != 'plant_sim':        # the plant publishes /clock; it does not follow it
+            parameters.append({'use_sim_time': sim_time})
+        actions.append(Node(package=PACKAGE, executable=name, name=name, namespace=namespace,
+                            parameters=parameters, output='screen', emulate_tty=True))
+    if record:
+        # The recorder is one more state subscriber the lockstep plant waits for, so the
+        # bag holds the run from step 0; SIGINT at the end (Shutdown below) closes it.
+        bag = LaunchConfiguration('bag').perform(context)
+        actions.append(Node(package=PACKAGE, executable='bag_recorder', name='bag_recorder',
+                            namespace=namespace, parameters=[{'path': bag}] if bag else [],
+                            output='screen', emulate_tty=True))
+    plant = actions[0]
+    actions.append(RegisterEventHandler(OnProcessExit(
+        target_action=plant,
+        on_exit=[EmitEvent(event=Shutdown(reason='plant_sim exited: the run is over'))])))
+    return actions
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument('params_file', default_value='',
+                              description='Base ROS 2 params file (default: config/paper.yaml)'),
+        DeclareLaunchArgument('scenario', default_value='',
+                              description='Scenario name in config/scenarios/ or a params file path, '
+                                          'overlaid on params_file'),
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='Namespace of the four nodes'),
+        DeclareLaunchArgument('record', default_value='true',
+                              description='Record every topic with bag_recorder (false: do not)'),
+        DeclareLaunchArgument('bag', default_value='',
+                              description='Bag folder of the recorder (default: a timestamped name)'),
+        DeclareLaunchArgument('use_sim_time', default_value='false',
+                              description='Controllers and reference generator follow /clock'),
+        OpaqueFunction(function=_nodes),
+    ])

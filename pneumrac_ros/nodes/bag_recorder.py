@@ -1,0 +1,537 @@
+"""bag_recorder: record the loop's topics to a rosbag2 bag (the project's ``ros2 bag record``).
+
+    ros2 run pneumrac_ros bag_recorder --ros-args -p path:=runs/step1 [-p storage:=sqlite3]
+
+Subscribes to every topic of the contract (design.md section 4) and to
+``/parameter_events`` (so every live gain change is in the bag), or to the
+comma-separated list in ``topics``, and writes each message as it came: the
+serialised CDR bytes of a ``raw`` subscription, with the receive time (the
+node's clock: the wall clock, or ``/clock`` with ``use_sim_time``) as the log
+time. The sample time, simulated in lockstep, is element 0 of every contract
+message anyway. Topic names are written as the recorder names them before
+namespacing and remapping (``pneumrac/state`` is stored as ``/pneumrac/state``
+even in a namespace), so any bag reads with the contract's names; ``bag_player``
+puts them back the same way.
+
+Subscriptions are reliable with ``qos_depth`` (5000: five seconds of a 1 kHz
+topic) so a 1 kHz run of all topics loses nothing while the recorder catches up
+after a stall; what was received is counted per topic and logged as JSON when
+the recorder stops (``counts {...}``; ``BagRecorder.received`` in process).
+(A reliable keep-last publisher keeps only its own ``depth`` of unacknowledged
+messages, 10 for the nodes' QoS of ``common``: a recorder process starved of CPU
+for more than ten samples of a topic loses the oldest, whatever its own depth.)
+Receive order across topics can differ from the loop's by a millisecond (an
+output logged after the next state); ``bag_player``'s ``order: sample_time``
+plays by sample time.
+
+The bag is a rosbag2 folder ``PATH`` with storage files ``PATH_0.mcap``,
+``PATH_1.mcap``, ... (or ``.db3``: ``storage: sqlite3``), written with rosbags
+through ``pneumrac_ros.bags.BagWriter``, and one ``metadata.yaml`` covering
+them all, as ``ros2 bag record`` lays it out. A new storage file starts when
+the current one spans ``max_bag_duration`` seconds or holds ``max_bag_size``
+bytes (0: never); ``metadata.yaml`` is rewritten after each split.
+
+Crash safety. Every ``flush_period_s`` (0.5 s; at most 1 s) the buffered
+messages go to the storage file: rosbags keeps the open MCAP chunk (up to
+1 MiB) in memory, so the recorder closes that chunk and flushes the file; with
+sqlite3 it commits the open transaction (rosbags' own writer commits only on
+close). The bytes are then in the operating system's hands, so a SIGKILL of the
+recorder loses at most the last ``flush_period_s`` of messages. Such a bag has
+no summary in its last storage file and no (or a stale) ``metadata.yaml``:
+``pneumrac bag repair PATH`` rebuilds both (``ros2 bag reindex``). Ctrl-C,
+SIGTERM and an external shutdown close it cleanly (messages still queued are
+taken first).
+
+The flush and the move of each new storage file into the bag folder reach into
+rosbags' storage writers (``McapWriter.close_chunk``, ``.bio`` and ``.path``;
+``Sqlite3Writer.conn``, ``.cursor`` and ``.path``; rosbags 0.11); with a rosbags
+that cannot be flushed so the recorder says so at start-up and records without
+the periodic flush.
+"""
+
+import datetime
+import importlib
+import json
+import os
+import shutil
+import sqlite3
+import sys
+from pathlib import Path
+
+import yaml
+from rclpy.clock import Clock, ClockType
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_parameter_events)
+
+from .. import bags
+from .. import contract as c
+from ..bags import BagError, BagWriter
+from ..core.errors import ParameterError
+from . import common
+
+NODE = 'bag_recorder'
+PARAMETER_EVENTS = '/parameter_events'
+#: What is recorded when ``topics`` is empty: the contract (relative names, so a recorder
+#: in the loop's namespace follows it) and the global parameter events.
+DEFAULT_TOPICS = tuple(c.relative(t) for t in c.TOPICS) + (PARAMETER_EVENTS,)
+#: Types known without asking the graph.
+KNOWN_TYPES = {PARAMETER_EVENTS: bags.PARAMETER_EVENT,
+               '/clock': 'rosgraph_msgs/msg/Clock',
+               '/rosout': 'rcl_interfaces/msg/Log',
+               **{t: bags.FLOAT64_MULTI_ARRAY for t in c.TOPICS}}
+SUFFIX = {'mcap': '.mcap', 'sqlite3': '.db3'}
+#: Bytes a message costs in an MCAP file beyond its payload (record header and index entry),
+#: for the size estimate of ``max_bag_size``.
+MESSAGE_OVERHEAD = 47
+#: Messages taken per subscription when the recorder stops (what was queued, not more).
+DRAIN_LIMIT = 1_000_000
+DISCOVERY_PERIOD_S = 1.0
+
+
+def parse_topics(text):
+    """The topic names of a comma-separated list (empty entries dropped, order kept)."""
+    names = [t.strip() for t in str(text).split(',')]
+    return list(dict.fromkeys(t for t in names if t))
+
+
+def bag_topic(name):
+    """The name a topic is written under: ``pneumrac/state`` -> ``/pneumrac/state``."""
+    return name if name.startswith('/') else '/' + name
+
+
+def default_path(now=None):
+    """``pneumrac_YYYY_MM_DD-HH_MM_SS`` (local time), like ``ros2 bag record``'s default."""
+    now = now or datetime.datetime.now()
+    return now.strftime('pneumrac_%Y_%m_%d-%H_%M_%S')
+
+
+def message_class(msgtype):
+    """The rclpy message class of ``'pkg/msg/Name'``, or None if it cannot be imported."""
+    try:
+        package, kind, name = msgtype.split('/')
+        return getattr(importlib.import_module(f'{package}.{kind}'), name)
+    except (ValueError, ImportError, AttributeError):
+        return None
+
+
+# ----------------------------------------------------------------------------- the bag
+
+def _flushable(storage):
+    """'mcap' or 'sqlite3' if this rosbags storage writer can be flushed here, else None."""
+    if (callable(getattr(storage, 'close_chunk', None)) and hasattr(storage, 'bio')
+            and hasattr(getattr(storage, 'chunk', None), 'msgs')):
+        return 'mcap'
+    if isinstance(getattr(storage, 'conn', None), sqlite3.Connection):
+        return 'sqlite3'
+    return None
+
+
+class SplitBag:
+    """A rosbag2 bag folder written as storage files ``NAME_0``, ``NAME_1``, ... (crash-safe).
+
+    Each storage file is written by a :class:`pneumrac_ros.bags.BagWriter` (rosbags),
+    which lays a bag out as a folder of its own: the file is opened in a
+    sub-folder and moved up into the bag folder at once (the open file is not
+    affected; an sqlite3 connection is re-opened on the moved file), so a killed
+    recorder leaves every storage file where ``pneumrac bag repair`` looks. When a
+    file is closed, its metadata is merged into the bag's ``metadata.yaml``.
+
+    ``add_topic(topic, msgtype, qos)`` declares a topic, ``write(topic, data, stamp_ns)``
+    writes its serialised bytes (splitting first when ``max_duration_s`` or
+    ``max_size`` is reached); ``flush()`` hands the buffered messages to the file;
+    ``close()`` finishes.
+    ``counts``: messages written per topic; ``files``: storage file names so far.
+    """
+
+    def __init__(self, path, storage='mcap', version=9, max_duration_s=0.0, max_size=0):
+        self.path = Path(path)
+        if storage not in SUFFIX:
+            raise BagError(f'{self.path}: storage {storage!r} is not one of {", ".join(SUFFIX)}')
+        self.storage = storage
+        self.version = version
+        self.max_duration_ns = int(round(max_duration_s * 1e9))
+        self.max_size = int(max_size)
+        self.counts = {}
+        self.files = []
+        self.flush_supported = True
+        self._parts = []             # per-file metadata of the closed files
+        self._writer = None
+        self._conns = set()          # topics with a connection in the current file
+        self._qos = {}
+        self._file_start = None      # first log time in the current file
+        self._file_bytes = 0
+
+    # -- life cycle -----------------------------------------------------------------
+    def open(self):
+        if self.path.exists():
+            raise BagError(f'{self.path}: already exists; a bag is never overwritten, '
+                           'choose a new path')
+        try:
+            self.path.mkdir(parents=True)
+        except OSError as err:
+            raise BagError(f'{self.path}: cannot create the bag folder: '
+                           f'{bags._one_line(err)}') from None
+        self._open_file()
+        return self
+
+    @property
+    def is_open(self):
+        return self._writer is not None
+
+    def _open_file(self):
+        stem = f'{self.path.name}_{len(self.files)}'
+        sub = self.path / stem
+        writer = BagWriter(sub, storage=self.storage, version=self.version).open()
+        raw = writer._writer.storage          # rosbags' storage writer of this file
+        target = self.path / (stem + SUFFIX[self.storage])
+        try:
+            if self.storage == 'sqlite3':
+                # No transaction is open yet (rosbags ran its schema script); the journal
+                # must live next to the file, so the connection follows it.
+                raw.conn.commit()
+                raw.conn.close()
+                os.replace(raw.path, target)
+                raw.conn = sqlite3.connect(f'file:{target}', uri=True)
+                raw.cursor = raw.conn.cursor()
+            else:
+                os.replace(raw.path, target)
+            raw.path = target
+            sub.rmdir()
+        except (OSError, AttributeError, sqlite3.Error) as err:
+            writer.abort()
+            raise BagError(f'{target}: cannot set up the storage file: '
+                           f'{bags._one_line(err)}') from None
+        self._writer = writer
+        self._raw = raw
+        self._kind = _flushable(raw)
+        if self._kind is None:
+            self.flush_supported = False
+        self._conns = set()
+        self._file_start = None
+        self._file_bytes = 0
+        self.files.append(target.name)
+        self.flush()                          # the MCAP header is on disk at once
+
+    def _close_file(self):
+        writer, self._writer = self._writer, None
+        if writer is None:
+            return
+        name = self.files[-1]
+        sub = self.path / Path(name).stem
+        sub.mkdir()                           # where rosbags writes this file's metadata
+        try:
+            writer.close()
+            meta = sub / 'metadata.yaml'
+            with open(meta, encoding='utf-8') as f:
+                part = yaml.safe_load(f)['rosbag2_bagfile_information']
+        except (OSError, yaml.YAMLError, KeyError, TypeError) as err:
+            raise BagError(f'{self.path / name}: cannot close the storage file: '
+                           f'{bags._one_line(err)}') from None
+        finally:
+            shutil.rmtree(sub, ignore_errors=True)
+        if part.get('message_count', 0) == 0 and self._parts:
+            # an empty last file (stopped right after a split) is left out
+            (self.path / name).unlink()
+            self.files.pop()
+        else:
+            self._parts.append(part)
+        self._write_metadata()
+
+    def close(self):
+        """Close the current storage file and write the final ``metadata.yaml``."""
+        self._close_file()
+
+    def abort(self):
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.abort()
+
+    # -- writing ----------------------------------------------------------------------
+    def add_topic(self, topic, msgtype, qos=None):
+        """Remember ``topic``'s type and offered QoS; its connection is made on first write."""
+        self._qos[topic] = (msgtype, qos)
+
+    def write(self, topic, data, stamp_ns):
+        if (self._file_start is not None
+                and ((self.max_duration_ns and stamp_ns - self._file_start >= self.max_duration_ns)
+                     or (self.max_size and self._file_bytes >= self.max_size))):
+            self.split()
+        writer = self._writer
+        if topic not in self._conns:
+            msgtype, qos = self._qos[topic]
+            writer.add_connection(topic, msgtype, qos=qos)
+            self._conns.add(topic)
+        writer.write_serialized(topic, data, stamp_ns)
+        if self._file_start is None:
+            self._file_start = stamp_ns
+        self._file_bytes += len(data) + MESSAGE_OVERHEAD
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def split(self):
+        """Close the current storage file and start the next one."""
+        self._close_file()
+        self._open_file()
+
+    def flush(self):
+        """Hand every buffered message to the storage file (the operating system has it then)."""
+        writer = self._writer
+        if writer is None or self._kind is None:
+            return
+        with writer._lock:
+            raw = self._raw
+            if self._kind == 'mcap':
+                if raw.chunk.msgs:
+                    raw.close_chunk()
+                raw.bio.flush()
+            elif raw.conn.in_transaction:
+                raw.conn.commit()
+
+    # -- metadata ----------------------------------------------------------------------
+    def _write_metadata(self):
+        merged = merge_metadata(self._parts)
+        tmp = self.path / 'metadata.yaml.tmp'
+        with open(tmp, 'w', encoding='utf-8') as f:
+            yaml.safe_dump({'rosbag2_bagfile_information': merged}, f,
+                           default_flow_style=False, sort_keys=False)
+        os.replace(tmp, self.path / 'metadata.yaml')
+
+
+def merge_metadata(parts):
+    """One rosbag2 ``rosbag2_bagfile_information`` dict from per-file ones (rosbags' own)."""
+    merged = dict(parts[0])
+    topics, order = {}, []
+    start, end, total = None, None, 0
+    for info in parts:
+        for entry in info['topics_with_message_count']:
+            tm = entry['topic_metadata']
+            key = (tm['name'], tm['type'], tm['serialization_format'])
+            if key not in topics:
+                topics[key] = {'topic_metadata': tm, 'message_count': 0}
+                order.append(key)
+            topics[key]['message_count'] += entry['message_count']
+        total += info['message_count']
+        if info['message_count']:
+            s = info['starting_time']['nanoseconds_since_epoch']
+            e = s + info['duration']['nanoseconds']
+            start = s if start is None else min(start, s)
+            end = e if end is None else max(end, e)
+    merged.update({
+        'relative_file_paths': [p for info in parts for p in info['relative_file_paths']],
+        'files': [f for info in parts for f in info['files']],
+        'message_count': total,
+        'starting_time': {'nanoseconds_since_epoch': start if start is not None else 0},
+        'duration': {'nanoseconds': (end - start) if start is not None else 0},
+        'topics_with_message_count': [topics[k] for k in order],
+    })
+    return merged
+
+
+# ----------------------------------------------------------------------------- the node
+
+def _check(proposed, changes):
+    for name in parse_topics(proposed['topics']):
+        if name.startswith('~') or '{' in name:
+            raise ParameterError('topics', f'{name!r}: give plain topic names (no ~ or '
+                                 'substitutions)')
+
+
+def _steady():
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+class BagRecorder(Node):
+    """The recorder node. ``received``: messages received per bag topic (also when stopped)."""
+
+    def __init__(self, **node_kwargs):
+        super().__init__(NODE, **node_kwargs)
+        self.closed = True           # until the bag is open
+        self.bag = None
+        try:
+            self._build()
+        except BaseException:
+            # a recorder that cannot start leaves nothing behind: no node, no bag folder
+            if self.bag is not None and self.bag.is_open:
+                self.bag.abort()
+                shutil.rmtree(self.path, ignore_errors=True)
+            Node.destroy_node(self)
+            raise
+
+    def _build(self):
+        self.params = p = common.declare_from_schema(self, NODE, check=_check)
+        self.path = Path(p['path'] or default_path())
+        names = parse_topics(p['topics']) or list(DEFAULT_TOPICS)
+        bag = SplitBag(self.path, p['storage'], p['version'], p['max_bag_duration'],
+                       p['max_bag_size'])
+        bag.open()
+        self.bag = bag
+        self.received = {}
+        self.write_errors = 0
+        self.closed = False
+        self.subs = {}               # bag topic -> subscription
+        self.pending = {}            # bag topic -> name to subscribe, type not known yet
+        self._clock = self.get_clock()
+        for name in names:
+            topic = bag_topic(name)
+            if topic in self.received:
+                continue                # 'pneumrac/state' and '/pneumrac/state': once
+            self.received[topic] = 0
+            msgtype = KNOWN_TYPES.get(topic)
+            if msgtype is None:
+                self.pending[topic] = name
+            else:
+                self._subscribe(topic, name, msgtype)
+        self.create_timer(p['flush_period_s'], self.flush, clock=_steady())
+        self._discovery = None
+        if self.pending:
+            self._discovery = self.create_timer(DISCOVERY_PERIOD_S, self._discover, clock=_steady())
+            self._discover()
+        log = self.get_logger()
+        if not self.bag.flush_supported:
+            log.warning('this rosbags version offers no way to flush its storage writer: the bag '
+                        'is safe only once closed (a SIGKILL loses the open chunk)')
+        waiting = f'; waiting for the type of {", ".join(self.pending)}' if self.pending else ''
+        log.info(f"recording {len(self.subs)} topics to {self.path} ({p['storage']}, flush every "
+                 f"{p['flush_period_s']:g} s){waiting}")
+
+    # ------------------------------------------------------------------ subscriptions
+    def _qos(self, topic, name):
+        """Subscription QoS and offered QoS for the bag of a topic."""
+        if topic == PARAMETER_EVENTS:
+            return qos_profile_parameter_events, bags.PARAMETER_EVENTS_QOS
+        reliable, latched, depth = True, False, 10
+        if topic not in c.FIELDS:
+            infos = self.get_publishers_info_by_topic(self.resolve_topic_name(name))
+            if infos:
+                reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                               for i in infos)
+                latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                              for i in infos)
+                depth = max(int(i.qos_profile.depth) for i in infos) or 10
+        sub_qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=self.params['qos_depth'],
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+        return sub_qos, bags.qos_profile(depth, reliable, latched)
+
+    def _subscribe(self, topic, name, msgtype):
+        cls = message_class(msgtype)
+        if cls is None or msgtype not in bags.typestore().types:
+            self.get_logger().error(f'{topic}: type {msgtype} is not available here (rclpy '
+                                    'message package or Jazzy typestore): not recorded')
+            return
+        sub_qos, offered = self._qos(topic, name)
+        self.bag.add_topic(topic, msgtype, offered)
+        self.subs[topic] = self.create_subscription(cls, name, self._callback(topic), sub_qos,
+                                                    raw=True)
+
+    def _callback(self, topic):
+        received = self.received
+        clock = self._clock
+        bag = self.bag
+
+        def on_message(data):
+            if not bag.is_open:
+                return                  # closed (in process, the node may still be spun)
+            received[topic] += 1
+            try:
+                bag.write(topic, data, clock.now().nanoseconds)
+            except (BagError, OSError, sqlite3.Error) as exc:
+                self._write_failed(topic, exc)
+        return on_message
+
+    def _write_failed(self, topic, exc):
+        self.write_errors += 1
+        self.get_logger().error(f'{topic}: message not written ({self.write_errors} so far): '
+                                f'{bags._one_line(exc)}', throttle_duration_sec=1.0)
+
+    def _discover(self):
+        if not self.pending:
+            return
+        graph = dict(self.get_topic_names_and_types())
+        for topic, name in list(self.pending.items()):
+            types = graph.get(self.resolve_topic_name(name))
+            if not types:
+                continue
+            del self.pending[topic]
+            if len(types) > 1:
+                self.get_logger().warning(f'{topic} has several types ({", ".join(types)}): '
+                                          f'recording {types[0]}')
+            self._subscribe(topic, name, types[0])
+            self.get_logger().info(f'{topic}: recording {types[0]}')
+        if not self.pending and self._discovery is not None:
+            self._discovery.cancel()
+
+    # ------------------------------------------------------------------ flushing, closing
+    def flush(self):
+        if self.closed:
+            return
+        try:
+            self.bag.flush()
+        except (OSError, ValueError, sqlite3.Error) as exc:
+            self.get_logger().error(f'{self.path}: flush failed: {bags._one_line(exc)}',
+                                    throttle_duration_sec=5.0)
+
+    def _drain(self):
+        """Write what the middleware still holds for the subscriptions (taken, not spun)."""
+        for topic, sub in self.subs.items():
+            on_message = self._callback(topic)
+            for _ in range(DRAIN_LIMIT):
+                try:
+                    with sub.handle:
+                        taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                except (_rclpy.InvalidHandle, _rclpy.RCLError, RuntimeError):
+                    break           # the handle is gone already (external shutdown)
+                if taken is None:
+                    break
+                on_message(taken[0])
+
+    def close(self):
+        """Take what is still queued, close the bag, log the counts (once; returns the counts)."""
+        if self.closed:
+            return dict(self.received)
+        self.closed = True
+        self._drain()
+        log = self.get_logger()
+        try:
+            self.bag.close()
+        except (BagError, OSError) as exc:
+            log.error(f'{self.path}: {bags._one_line(exc)}')
+        written = sum(self.bag.counts.values())
+        extra = f', {self.write_errors} write errors' if self.write_errors else ''
+        log.info(f'closed {self.path}: {written} messages in {len(self.bag.files)} storage '
+                 f'file(s){extra}; counts {json.dumps(self.received, sort_keys=True)}')
+        return dict(self.received)
+
+    def on_shutdown(self):       # called by common.run on Ctrl-C, SIGTERM, external shutdown
+        self.close()
+
+    def destroy_node(self):
+        self.close()
+        return super().destroy_node()
+
+
+def make_recorder(context, path, storage='mcap', topics=None, parameter_overrides=(),
+                  **node_kwargs):
+    """A :class:`BagRecorder` in ``context`` recording to the new bag ``path`` (for bring-up).
+
+    ``topics``: names to record (default: the contract and /parameter_events).
+    Add it to the executor with the loop's nodes (the plant must wait for one more
+    state subscriber); ``destroy_node()`` (or ``close()``) finishes the bag and
+    returns/logs the counts. Raises BagError if ``path`` exists.
+    """
+    overrides = [Parameter('path', value=str(path)), Parameter('storage', value=str(storage))]
+    if topics:
+        overrides.append(Parameter('topics', value=','.join(topics)))
+    return BagRecorder(context=context, parameter_overrides=overrides + list(parameter_overrides),
+                       **node_kwargs)
+
+
+def main(args=None):
+    return common.run(BagRecorder, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
