@@ -439,8 +439,13 @@ def test_sigkill_then_repair_keeps_all_but_the_last_second(run, key, capsys):
     newest = max(int(s[-1]) for s in data.stamps.values())
     lost_s = (kill_ns - newest) / 1e9
     for topic in c.TOPICS:
-        old = collections.Counter(listener.values(topic, before_ns=kill_ns - 1_000_000_000))
         got = collections.Counter(map(tuple, data.arrays[topic].tolist()))
+        # What a crash may lose is the end; the start depends on when the recorder's
+        # subscription matched each publisher (checked by test_bag_holds_every_message_received),
+        # so compare from the first sample time the recorder holds.
+        first_t = data.arrays[topic][0, 0]
+        old = collections.Counter(v for v in listener.values(topic, before_ns=kill_ns - 1_000_000_000)
+                                  if v[0] >= first_t)
         missing = old - got
         assert not missing, (f'{topic}: {sum(missing.values())} of {sum(old.values())} messages '
                              f'older than 1 s before the kill are not in the repaired bag')
