@@ -5,7 +5,7 @@ For every scenario (default: all of config/scenarios) the report
 1. runs it offline (:func:`pneumrac_ros.core.runner.run`, one process) and writes
    the bag ``DIR/bags/offline/NAME`` (:func:`pneumrac_ros.bags.write_arrays`);
 2. when ``ros`` is on and ROS is there, runs it again on the ROS nodes (separate
-   processes, lockstep) through ``pneumrac_ros.nodes.bringup.run_scenario_to_bag
+   processes, lockstep) through ``pneumrac_ros.nodes.processes.run_scenario_to_bag
    (scenario, bag_dir, duration) -> bag path`` into ``DIR/bags/ros/NAME``; if that
    hook cannot be imported the ROS column says "not run" and why;
 3. reads every bag back and measures it with
@@ -534,7 +534,8 @@ def make_report(out='report', scenarios=None, ros=True, duration=None, jobs=None
             for name in names:
                 results[name]['ros'] = {'status': 'not run', 'reason': why}
         else:
-            ros_status = 'Run through pneumrac_ros.nodes.bringup.run_scenario_to_bag.'
+            ros_status = ('Each node started as its own process (the console scripts with '
+                          '--ros-args --params-file), lockstep; topics recorded by a collector.')
             for name in names:
                 results[name]['ros'] = _run_ros(hook, name, out, duration, results, log)
     log(f'ROS: {ros_status}')

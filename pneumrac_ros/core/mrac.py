@@ -178,9 +178,11 @@ class MracController:
         out = MracOutput(fd, fd_dot, xm, xmd, xmdd, e, ed, e1,
                          self.fv_hat, self.fcpos_hat,
                          self.fcpos_hat if symmetric else self.fcneg_hat)
-        if at_rest and not p['adapt_at_rest']:
-            s1 = s2 = 0.0
-        self._adapt(dt, xdot, s1, s2, e, e1, symmetric, extended)
+        if not (at_rest and not p['adapt_at_rest']):
+            # At rest the measured velocity is sensor noise: x' e1 ~ -x'^2 would drag
+            # F_v^ down and the noisy sign would move the Coulomb terms, so (extended,
+            # adapt_at_rest false) the estimates learn during motion only.
+            self._adapt(dt, xdot, s1, s2, e, e1, symmetric, extended)
         self.last = out
         return out
 
