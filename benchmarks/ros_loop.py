@@ -7,7 +7,8 @@
   sample time the plant publishes on /clock against wall time, between 1 s and the
   end (start-up excluded).
 - ``lockstep1``: the same loop in one process (``pneumrac bringup``), measured the same way.
-- ``realtime``: four processes in realtime mode (config/realtime.yaml) for 20 s at
+- ``realtime``: four processes in realtime mode (config/realtime.yaml; ``--fifo``:
+  under SCHED_FIFO priority 50, when permitted) for 20 s at
   1 kHz: the fraction of cycles whose valve command missed its cycle (the plant's own
   count, ``missed_cycles`` on /plant_sim/diagnostics), and the state -> valve command
   latency as seen by this observer (receive time of valve_cmd k minus receive time of
@@ -118,7 +119,7 @@ def lockstep(domain, env, procs_cmds, duration, label):
     return rate
 
 
-def realtime(domain, env, duration):
+def realtime(domain, env, duration, fifo=False):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64MultiArray
     obs = Observer(domain)
@@ -140,7 +141,11 @@ def realtime(domain, env, duration):
     obs.node.create_subscription(Float64MultiArray, '/plant_sim/diagnostics', on_diag, latched)
     files = _files([core_params.config_path('realtime.yaml')])
     log_dir = tempfile.mkdtemp(prefix='pneumrac_bench_')
-    procs = _start(_node_cmds(files, duration), env, log_dir)
+    cmds = _node_cmds(files, duration)
+    if fifo:
+        # SCHED_FIFO priority 50 for the loop's processes (needs root or CAP_SYS_NICE)
+        cmds = [(name, ['chrt', '-f', '50'] + args) for name, args in cmds]
+    procs = _start(cmds, env, log_dir)
     try:
         end = time.monotonic() + 60 + 2 * duration
         while procs[0].poll() is None and time.monotonic() < end:
@@ -160,7 +165,8 @@ def realtime(domain, env, duration):
     late = sum(1 for k in ks if k + 1 in state_rx and valve_rx[k] > state_rx[k + 1])
     print(f'  observer: {len(state_rx)} states, {len(valve_rx)} valve commands, {late} of them after '
           f'the next state')
-    print(f'realtime 1 kHz, 4 processes, {duration:.0f} s: {missed:.0f} of {steps:.0f} cycles missed '
+    print(f'realtime 1 kHz, 4 processes{" (SCHED_FIFO 50)" if fifo else ""}, {duration:.0f} s: '
+          f'{missed:.0f} of {steps:.0f} cycles missed '
           f'({100.0 * missed / steps:.2f} %); state->valve latency p50 {np.percentile(lat, 50):.3f} ms, '
           f'p99 {np.percentile(lat, 99):.3f} ms, max {lat.max():.2f} ms ({len(lat)} pairs seen)')
     return missed / steps, np.percentile(lat, 50), np.percentile(lat, 99)
@@ -172,6 +178,8 @@ def main(argv=None):
                     default=('lockstep4', 'lockstep1', 'realtime'))
     ap.add_argument('--lockstep-duration', type=float, default=10.0)
     ap.add_argument('--realtime-duration', type=float, default=20.0)
+    ap.add_argument('--fifo', action='store_true',
+                    help='realtime: run the nodes under SCHED_FIFO (chrt -f 50; needs privileges)')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', '42')))
     args = ap.parse_args(argv)
     env = _env()
@@ -188,7 +196,7 @@ def main(argv=None):
                           '--duration', str(args.lockstep_duration)]
         lockstep(args.domain, env, [('bringup', cmd)], args.lockstep_duration, 'lockstep, 1 process')
     if 'realtime' in args.only:
-        realtime(args.domain, env, args.realtime_duration)
+        realtime(args.domain, env, args.realtime_duration, fifo=args.fifo)
     return 0
 
 

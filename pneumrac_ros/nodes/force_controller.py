@@ -245,8 +245,8 @@ class ForceControllerNode(Node):
         self.served_t = t
         self.steps += 1
         self.cached_valve = valve
+        self.pub_valve.publish(valve)    # first: the plant is waiting for it
         self.pub_fstate.publish(fstate)
-        self.pub_valve.publish(valve)
 
     def _refuse(self, t, why):
         self.nonfinite += 1

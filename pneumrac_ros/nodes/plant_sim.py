@@ -103,6 +103,7 @@ class PlantSim(Node):
         self.steps = self.timeouts = self.republished = 0
         self.stale_valve = self.missed = self.nonfinite = 0
         self._handshake = self.lockstep   # lockstep: wait for valve_0 before stepping
+        self._ready = False               # realtime: the next step is integrated, not yet published
         self._t0_wall = time.monotonic()
         self._ready_wall = None
         self._run_wall = None
@@ -196,6 +197,8 @@ class PlantSim(Node):
         elif t >= self.valve_t:
             self.voltage = voltage
             self.valve_t = t
+            if t == self.plant.t and self.running and not self._ready:
+                self._precompute()
         else:
             self.stale_valve += 1
 
@@ -203,10 +206,31 @@ class PlantSim(Node):
     def _on_tick(self):
         if not self.running:
             return
-        if self.valve_t < self.plant.t:
-            self.missed += 1             # the command for the last state did not come in time
-            self.diag.mark()
+        if self._ready:
+            # the command for the last state came in time and the step is already
+            # integrated (with it, over [t_k, t_k+1), exactly as below): publish now
+            self._ready = False
+            self.steps += 1
+            self._publish_state(time.monotonic())
+            return
+        self.missed += 1                 # the command for the last state did not come in time
+        self.diag.mark()
         self._advance()
+
+    def _precompute(self):
+        """Realtime: integrate the next step as soon as its valve command is here.
+
+        The result is the same as integrating at the next tick (the command is held over
+        the whole period either way); doing the work now leaves the controllers the whole
+        period, not the period minus the plant's own integration time.
+        """
+        changes = self.changes.take()
+        if changes:
+            self.plant.set_params(changes)
+        if self.duration > 0.0 and self.plant.t >= self.duration - 0.5 * self.dt:
+            return                       # the next tick ends the run
+        self.plant.advance(self.voltage)
+        self._ready = True
 
     # ------------------------------------------------------------------ one step
     def _advance(self):
@@ -231,13 +255,13 @@ class PlantSim(Node):
             return
         self._wait_since = now
         self._last_retry = now
+        self.pub_state.publish(state)    # first: it starts the loop's next step
+        if self.pub_truth is not None:
+            self.pub_truth.publish(truth)
         if self.pub_clock is not None and self.plant.k % self.params['clock_decimation'] == 0:
             ns = round(state[0] * 1e9)
             self.clock_msg.clock.sec, self.clock_msg.clock.nanosec = divmod(ns, 1_000_000_000)
             self.pub_clock.publish(self.clock_msg)
-        if self.pub_truth is not None:
-            self.pub_truth.publish(truth)
-        self.pub_state.publish(state)
 
     def _finish(self, at_end=True):
         if self.finished:
