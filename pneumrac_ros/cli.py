@@ -176,6 +176,10 @@ def main(argv=None):
         return _fail(str(exc))
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # the reader went away (`pneumrac scenarios | head`): not an error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except OSError as exc:
         return _fail(f'{exc.filename or ""}: {exc.strerror}' if exc.strerror else str(exc))
 
