@@ -1,0 +1,48 @@
+# hardware_bridge: the real axis through a UDP I/O device (docs/protocol.md).
+# Use it in place of plant_sim; the controllers keep config/paper.yaml and a scenario:
+#   hardware_bridge --ros-args --params-file config/hardware.yaml
+# Every value's source is in its parameter description (`ros2 param describe
+# /hardware_bridge <name>`) and in pneumrac_ros/core/params.py. Floats are written as floats.
+hardware_bridge:
+  ros__parameters:
+    # the UDP link (read-only): loopback by default, for `pneumrac emulate-device`
+    bind_address: 127.0.0.1
+    bind_port: 5005
+    device_address: 127.0.0.1
+    device_port: 5006
+    rate_hz: 1000.0                 # device sample rate (1 kHz)
+    heartbeat_period_s: 0.1
+    # watchdogs (wall time)
+    sensor_timeout_s: 0.05          # no sensor frame -> stop publishing state, fault, safe state
+    command_timeout_s: 0.1          # no valve command -> fault, safe state
+    # calibration (read-only)
+    position_gain: 0.01             # Midori LP-100F: 100 mm over 0-10 V -> 0.01 m/V
+    position_zero_voltage: 5.0      # x = 0 at mid-stroke
+    pressure_a_gain: 100000.0       # Festo SDE-16-10V/20mA: 0-10 bar gauge over 0-10 V
+    pressure_a_offset: 101000.0     # + atmospheric (Table 1) -> Pa absolute
+    pressure_b_gain: 100000.0
+    pressure_b_offset: 101000.0
+    sensor_voltage_min: -0.2        # outside: broken channel -> fault sensor_range
+    sensor_voltage_max: 10.5
+    # valve: Festo MPYE-5-M5-010-B, 0-10 V, 5 V = null
+    valve_min_voltage: 0.0
+    valve_max_voltage: 10.0
+    valve_null_voltage: 5.0
+    # safety limits
+    soft_position_min: -0.045       # 5 mm inside the end stops of the SLT-16-100
+    soft_position_max: 0.045
+    pressure_max: 750000.0          # Pa absolute; supply 652.2 kPa abs
+    # the sensor model's filters (section 5), at the frame rate
+    velocity_filter_hz: 33.0
+    acceleration_filter_hz: 30.0
+    gap_fill_max: 50
+# The controllers on a real (or emulated) axis. Between a sample and its valve command a
+# loop of separate processes over UDP has 1-2 ms of latency, and with Table 3's kv = 200
+# the loop keeps its accuracy only below about 0.3 ms (it limit-cycles at a few mm);
+# kv = 100 (error dynamics wn = 63 rad/s, zeta = 0.79) keeps < 0.05 mm up to about 2 ms.
+# Give this file to mrac_controller too, after the scenario:
+#   mrac_controller --ros-args --params-file config/paper.yaml \
+#     --params-file config/scenarios/step_60mm.yaml --params-file config/hardware.yaml
+mrac_controller:
+  ros__parameters:
+    kv: 100.0

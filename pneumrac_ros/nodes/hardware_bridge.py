@@ -1,0 +1,325 @@
+"""hardware_bridge: a real axis, through its UDP I/O device, on plant_sim's topics.
+
+Swap ``plant_sim`` for this node and nothing else changes: it publishes
+``pneumrac/state`` (t,x,xdot,xddot,pa,pb; SI, Pa absolute) and consumes the
+``voltage`` of ``pneumrac/valve_cmd``, as the simulator does (design.md 4). The
+device protocol is ``docs/protocol.md``; the host's side of it is
+``hw.protocol.HostLink``, which this node runs and feeds.
+
+Sensor frames -> state. A *safety thread* receives on ``bind_address:bind_port``;
+frames from any source other than ``device_address:device_port`` are dropped
+(``foreign``), as are malformed ones (by reason: short, magic, version, crc, type,
+length, value) and, per sequence number, duplicates and out-of-order frames;
+skipped sequence numbers count as ``lost``. Each accepted frame becomes one state
+message at once (the controllers compute on it): t is the device timestamp
+(seconds since the first frame, continued across a device restart), x, pa, pb the
+calibrated channels (``hw.protocol.Calibration``), xdot and xddot the sensor
+model's differentiators at the frame rate (``hw.protocol.StateFilter``, built on
+``core.sensors.FirstOrderDifferentiator``; lost frames are filled by linear
+interpolation). No other equation lives here.
+
+Valve commands -> command frames. Each accepted ``valve_cmd`` is sent to the
+device at once, its voltage clipped to ``valve_min_voltage .. valve_max_voltage``,
+tagged with the sequence of the sensor frame it answers, unless the bridge is in
+the safe state; then (and on every sensor frame and at least every 10 ms while it
+lasts) the bridge sends SAFE command frames (``valve_null_voltage``, 5 V). A
+command whose stamp lags the newest state by more than ``command_timeout_s`` is
+stale: counted, not sent, and it does not feed the command watchdog.
+
+Safety (``hw.protocol.SafetySupervisor``): the state is ``waiting`` (safe: no
+device frames yet, or no valve command yet, e.g. at start-up), ``running``, or
+``fault`` (safe, latched). Faults: ``position_limit`` (x outside
+``soft_position_min .. soft_position_max``), ``pressure_limit`` (pa or pb above
+``pressure_max``), ``sensor_range`` (a channel voltage outside
+``sensor_voltage_min .. max``: a broken wire), ``sensor_timeout`` (no sensor frame
+for ``sensor_timeout_s``; no state is published while frames are missing),
+``command_timeout`` (no valve command for ``command_timeout_s`` once commands had
+started), ``device_restart`` (a new device session), ``internal_error`` (the
+safety loop stalled, or its monitor had to step in). A fault holds the safe state
+until the service ``~/clear_fault`` (std_srvs/Trigger) clears it, which it
+refuses, with the reason, while a cause persists (a position still beyond its
+limit, no sensor frames); after a clear the bridge waits for the next valve
+command. Nothing clears silently. Live parameter changes (limits, timeouts,
+valve clipping) apply at the next frame.
+
+The monitor process. rclpy's ``publish()`` holds the GIL while the middleware
+works, and a publish can block (up to a second with Fast DDS's shared-memory
+transport after a subscriber was killed): that stops every thread of this
+process, the safety thread too. So the node starts ``hw.protocol.SafetyMonitor``
+in a small process of its own, no ROS in it, with a duplicate of the UDP socket:
+when the safety thread has not beaten for ``min(sensor_timeout_s,
+command_timeout_s)``, or this process is gone, the monitor sends the SAFE
+commands itself; when the safety thread comes back, it latches ``internal_error``.
+The data path itself keeps the fewest hops: the loop's delay margin is about 2 ms.
+
+Diagnostics: ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, the standard
+topic that the diagnostic aggregator and rqt_robot_monitor read), one status
+named after the node: OK running, WARN waiting, ERROR fault, with the faults and
+link counters as key/values; published at 2 Hz and within about 20 ms of every
+change of state. ``~/diagnostics`` (Float64MultiArray, latched, fields
+``DIAGNOSTICS``) carries the counters as numbers, like the other nodes, and the
+loop latency: the wall time from a sensor frame's arrival to the valve command
+stamped with its t (mean and max over each 0.5 s). Mind it: with Table 3's
+kv = 200 the loop keeps its accuracy only below about 0.3 ms of delay between a
+sample and its command; a loop of separate processes has 1-2 ms, for which
+kv = 100 works (config/hardware.yaml's ``mrac_controller`` section). For fewer
+scheduling gaps (design.md 3) run the loop's processes with real-time priority
+where the system permits it (``chrt -r 20 hardware_bridge ...``, ``ros2 run
+--prefix 'chrt -r 20' ...``; the monitor inherits it): on a 2-core machine that
+took the loop's latency from 1.5 ms with spikes of 5-10 ms to 1.0-1.1 ms.
+
+Shutdown: the safety thread commands the safe state in its ``finally`` (three
+SAFE frames), run from the node's shutdown path (the ``on_shutdown`` hook that
+``common.run`` calls from its ``finally``, and ``destroy_node``); then the monitor
+is told to quit, and commands SAFE once more on its way out.
+"""
+
+import gc
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_srvs.srv import Trigger
+
+from .. import contract as c
+from ..core.errors import ParameterError
+from ..hw import protocol as proto
+from . import common
+
+NODE = 'hardware_bridge'
+DIAGNOSTICS = proto.LINK_COUNTERS + ('dropped_valve_cmd',)
+DIAG_TIMER_S = 0.02            # the executor's diagnostics timer (a change is published this soon)
+DIAG_PERIOD_S = 0.5
+BEAT_S = 0.005                 # the safety thread beats to the monitor at most this often
+_MONITOR_CODE = 'import sys; from pneumrac_ros.hw.protocol import monitor_main; sys.exit(monitor_main())'
+_PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def _labeled_msg(fields, values):
+    """A Float64MultiArray with ``fields`` as its layout label (private helper: common's
+    make_msg only knows the contract topics)."""
+    msg = Float64MultiArray()
+    n = len(fields)
+    msg.layout.dim = [MultiArrayDimension(label=','.join(fields), size=n, stride=n)]
+    msg.data = [float(v) for v in values]
+    return msg
+
+
+class HardwareBridge(Node):
+    """The bridge node; see the module docstring."""
+
+    def __init__(self, **node_kwargs):
+        super().__init__(NODE, **node_kwargs)
+        self.values = common.declare_from_schema(self, NODE, apply=self._on_params)
+        self.lock = threading.Lock()
+        self._alive = True
+        self._shut = False
+        self._last_beat = -math.inf
+        self._last_diag = -math.inf
+        self.pub_state = self.create_publisher(Float64MultiArray, c.relative(c.STATE), common.STATE_QOS)
+        self.state_msg = common.make_msg(c.STATE)
+        try:
+            self.link = proto.HostLink(self.values, self._publish_state, self._log_line, self._beat)
+        except ValueError as exc:
+            name, _, rule = str(exc).partition(': ')
+            raise ParameterError(name, rule) from None
+        try:
+            self.monitor, self.mon_ctl = self._start_monitor()
+        except BaseException:
+            self.link.close()
+            raise
+        # /diagnostics is absolute on purpose: the standard topic of the diagnostics tools.
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                              QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.pub_counters = self.create_publisher(Float64MultiArray, '~/diagnostics', common.LATCHED_QOS)
+        self.valve_in = common.InputCheck(c.VALVE_CMD, self.get_logger())
+        self.create_subscription(Float64MultiArray, c.relative(c.VALVE_CMD), self._on_valve,
+                                 common.COMMAND_QOS)
+        self.create_service(Trigger, '~/clear_fault', self._on_clear_fault)
+        self.create_timer(DIAG_TIMER_S, self._on_diag_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.thread = threading.Thread(target=self.link.serve, args=(self.lock, lambda: self._alive),
+                                       name='hardware_bridge_safety', daemon=True)
+        # everything built so far lives as long as the node: out of the garbage collector's
+        # way, so that its full collections (milliseconds) do not pause the loop
+        gc.collect()
+        gc.freeze()
+        self.thread.start()
+        p, bind = self.values, self.link.bind
+        self.get_logger().info(
+            f"listening on udp://{bind[0]}:{bind[1]} for the device at udp://{p['device_address']}:"
+            f"{p['device_port']} ({p['rate_hz']:g} Hz; sensor_timeout_s {p['sensor_timeout_s']:g} s, "
+            f"command_timeout_s {p['command_timeout_s']:g} s; monitor process {self.monitor.pid}); "
+            'safe state until the device streams and the controllers command')
+
+    # ------------------------------------------------------------------ the monitor process
+    def _monitor_settings(self):
+        p = self.values
+        return proto.MON_PARAMS + json.dumps({
+            'timeout': min(p['sensor_timeout_s'], p['command_timeout_s']),
+            'null': p['valve_null_voltage'], 'device': list(self.link.device)}).encode()
+
+    def _start_monitor(self):
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        udp_fd = self.link.sock.fileno()
+        env = dict(os.environ)
+        env['PYTHONPATH'] = _PACKAGE_ROOT + os.pathsep + env.get('PYTHONPATH', '')
+        try:
+            monitor = subprocess.Popen(
+                [sys.executable, '-c', _MONITOR_CODE, str(udp_fd), str(theirs.fileno())],
+                pass_fds=(udp_fd, theirs.fileno()), env=env, stdin=subprocess.DEVNULL)
+        except OSError:
+            ours.close()
+            raise
+        finally:
+            theirs.close()
+        ours.send(self._monitor_settings())
+        return monitor, ours
+
+    def _beat(self):
+        """Called by the safety thread on every iteration (without the lock)."""
+        now = time.monotonic()
+        if now - self._last_beat < BEAT_S:
+            return
+        self._last_beat = now
+        try:
+            self.mon_ctl.send(proto.MON_BEAT, socket.MSG_DONTWAIT)
+            msg = self.mon_ctl.recv(4096, socket.MSG_DONTWAIT)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            msg = b''
+        if msg.startswith(proto.MON_TOOK_OVER):
+            with self.lock:
+                self.link.monitor_took_over(now, json.loads(msg[1:])['stalled'])
+        elif not msg and self._alive:
+            self._log_line('error', 'the monitor process is gone: a stall of this process would not be '
+                                    'covered (the device watchdog still is)')
+            self._last_beat = math.inf           # say it once
+
+    # ------------------------------------------------------------------ link callbacks
+    def _publish_state(self, values):
+        self.state_msg.data = list(values)
+        self.pub_state.publish(self.state_msg)
+
+    def _log_line(self, severity, text):
+        logger = self.get_logger()
+        if severity == 'error':
+            logger.error(text)
+        elif severity == 'warning':
+            logger.warning(text)
+        else:
+            logger.info(text)
+
+    # ------------------------------------------------------------------ commands, service, parameters
+    def _on_valve(self, msg):
+        values = self.valve_in(msg)
+        if values is None:
+            self.link.changed = True
+            return
+        with self.lock:
+            self.link.command(time.monotonic(), values[0], values[2])
+
+    def _on_params(self, changes):
+        self.get_logger().info('parameters changed: ' + ', '.join(f'{k} = {v}' for k, v in changes.items()))
+        with self.lock:
+            self.link.changed = True
+        if {'sensor_timeout_s', 'command_timeout_s'} & set(changes):
+            try:
+                self.mon_ctl.send(self._monitor_settings(), socket.MSG_DONTWAIT)
+            except OSError:
+                pass
+
+    def _on_clear_fault(self, request, response):
+        with self.lock:
+            response.success, response.message = self.link.clear(time.monotonic())
+        if response.success:
+            self.get_logger().info(f'~/clear_fault: {response.message}')
+        else:
+            self.get_logger().warning(f'~/clear_fault: {response.message}')
+        return response
+
+    # ------------------------------------------------------------------ diagnostics
+    def _on_diag_timer(self):
+        now = time.monotonic()
+        with self.lock:
+            if not (self.link.changed or now - self._last_diag >= DIAG_PERIOD_S):
+                return
+            snap = self.link.snapshot(now)
+        self._last_diag = now
+        self._publish_diagnostics(snap)
+
+    def _publish_diagnostics(self, snap):
+        values = dict(snap['counters'], dropped_valve_cmd=self.valve_in.dropped)
+        self.pub_counters.publish(_labeled_msg(DIAGNOSTICS, [values[k] for k in DIAGNOSTICS]))
+        state, faults = snap['state'], snap['faults']
+        status = DiagnosticStatus()
+        status.name = self.get_name()
+        status.hardware_id = f"udp://{self.values['device_address']}:{self.values['device_port']}"
+        if state == 'fault':
+            status.level = DiagnosticStatus.ERROR
+            status.message = ('FAULT, safe state until ~/clear_fault: '
+                              + '; '.join(f'{k}: {v}' for k, v in faults.items()))
+        elif state == 'waiting':
+            status.level = DiagnosticStatus.WARN
+            status.message = f"safe state: waiting for {snap['waiting_for']}"
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = 'running'
+        kv = [KeyValue(key='state', value=state), KeyValue(key='faults', value=','.join(faults))]
+        kv += [KeyValue(key=k, value=f'{values[k]:g}') for k in DIAGNOSTICS]
+        device = snap['device']
+        if device:
+            kv += [KeyValue(key='device_rx_ok', value=str(device['rx_ok'])),
+                   KeyValue(key='device_rx_dropped', value=str(device['rx_dropped']))]
+        status.values = kv
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [status]
+        self.pub_diag.publish(msg)
+
+    # ------------------------------------------------------------------ shutdown
+    def on_shutdown(self):
+        """Safe state on the way out (common.run calls this from its finally)."""
+        if self._shut:
+            return
+        self._shut = True
+        try:
+            self._alive = False
+            self.thread.join(timeout=1.0)       # its finally: three SAFE frames
+            if self.thread.is_alive():
+                self.link.safe_now(proto.SHUTDOWN_SAFE_FRAMES)
+            self.get_logger().info('shutdown: safe state commanded')
+        finally:
+            try:
+                self.mon_ctl.send(proto.MON_QUIT, socket.MSG_DONTWAIT)
+            except OSError:
+                pass
+            try:
+                self.monitor.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                self.monitor.terminate()
+                self.monitor.wait(timeout=2.0)
+            self.mon_ctl.close()
+            self.link.close()
+
+    def destroy_node(self):
+        self.on_shutdown()
+        return super().destroy_node()
+
+
+def main(args=None):
+    return common.run(HardwareBridge, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
