@@ -405,6 +405,10 @@ def run(node_factory, args=None, executor='events'):
                     for node in nodes:
                         cleanup.callback(node.destroy_node)
                     cleanup.callback(ex.shutdown)
+                    # the executor lets go of each node's entities before they are
+                    # destroyed (seen once: an abort in destroy_node after shutdown)
+                    for node in nodes:
+                        cleanup.callback(ex.remove_node, node)
                     for node in reversed(nodes):
                         hook = getattr(node, 'on_shutdown', None)
                         if callable(hook):
