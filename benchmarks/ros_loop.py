@@ -20,7 +20,6 @@ for lockstep), so it barely loads the loop. Prints one line per measurement.
 
 import argparse
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -30,7 +29,7 @@ import numpy as np
 
 from pneumrac_ros import contract as c
 from pneumrac_ros.core import params as core_params
-from pneumrac_ros.nodes.processes import _env, node_command
+from pneumrac_ros.nodes.processes import _env, node_command, stop_processes
 
 NODES = ('plant_sim', 'force_controller', 'mrac_controller', 'reference_generator')
 
@@ -41,17 +40,6 @@ def _start(cmds, env, log_dir):
         log = open(os.path.join(log_dir, f'{name}.log'), 'w')
         procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT))
     return procs
-
-
-def _stop(procs):
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    for p in procs:
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            p.kill()
 
 
 def _files(extra=()):
@@ -107,7 +95,7 @@ def lockstep(domain, env, procs_cmds, duration, label):
             if samples and samples[-1][1] >= duration - 0.2:
                 break
     finally:
-        _stop(procs)
+        stop_processes(procs)
         obs.close()
     a = np.array([s for s in samples if s[1] >= 1.0])
     if len(a) < 2:
@@ -152,7 +140,7 @@ def realtime(domain, env, duration, fifo=False):
             obs.spin_for(0.05)
         obs.spin_for(1.0)
     finally:
-        _stop(procs)
+        stop_processes(procs)
         obs.spin_for(0.5)
         obs.close()
     steps = diag.get('steps', 0.0)

@@ -53,6 +53,19 @@ def _env():
     return env
 
 
+def stop_processes(procs, timeout=10.0):
+    """SIGINT every running process, as Ctrl-C does; kill what has not exited after ``timeout``."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
 def run_scenario_to_bag(scenario, bag_dir, duration=None, params_file=None, timeout_s=None):
     """Run ``scenario`` on separately started nodes; write the topics to ``bag_dir``; return it.
 
@@ -115,15 +128,8 @@ def run_scenario_to_bag(scenario, bag_dir, duration=None, params_file=None, time
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.02)
     finally:
+        stop_processes(procs)
         for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
             p.log.close()
         arrays = collector.arrays()
         executor.shutdown()
