@@ -231,12 +231,21 @@ def test_four_processes_equal_the_offline_run(four_process_runs):
 @pytest.mark.slow
 def test_four_processes_are_deterministic_in_any_start_order(four_process_runs):
     """reference_generator started first, plant_sim last: the same data."""
-    (first, _, _, _), (second, complete, exits, _) = four_process_runs[0]
+    (first, first_complete, _, _), (second, complete, exits, _) = four_process_runs[0]
     ref = four_process_runs[1]
     assert_clean_exit(exits)
     assert_complete(second, complete)
     assert_equal_where_received(second, ref, COLLECT, atol=0.0)
-    for topic in complete:
+    # each run's last-started node may have been heard late by the collector (the
+    # observer's start-up, not the loop's): compare the runs topic by topic on every
+    # sample both received, and in full where both runs heard the topic from t = 0
+    for topic in COLLECT:
+        k1 = np.round(first[topic][:, 0] * 1000).astype(int)
+        k2 = np.round(second[topic][:, 0] * 1000).astype(int)
+        both, i1, i2 = np.intersect1d(k1, k2, return_indices=True)
+        assert len(both) > 0.5 * (int(round(RUN_S * 1000)) + 1), f'{topic}: {len(both)} common samples'
+        np.testing.assert_array_equal(second[topic][i2], first[topic][i1], err_msg=topic)
+    for topic in set(complete) & set(first_complete):
         np.testing.assert_array_equal(second[topic], first[topic], err_msg=topic)
 
 
