@@ -446,6 +446,86 @@ def test_user_args_removes_ros_args():
     assert common.user_args(argv) == ['--scenario', 'step', '--out', 'x']
 
 
+# ----------------------------------------------------------------------------- step pairing
+
+class _Steps:
+    """A controller's hooks for common.StepPairing, recording what it was asked to do."""
+
+    def __init__(self, realtime=False, refuse=()):
+        self.computed, self.repeated, self.restarts = [], 0, []
+        self.refuse = set(refuse)
+        self.pairing = common.StepPairing(realtime, self.compute, self.repeat, self.restart)
+
+    def compute(self, state, inp):
+        self.computed.append((state[0], inp[0]))
+        return state[0] not in self.refuse
+
+    def repeat(self):
+        self.repeated += 1
+
+    def restart(self, t):
+        self.restarts.append(t)
+
+
+def test_step_pairing_lockstep_pairs_equal_stamps_in_either_order():
+    s = _Steps()
+    s.pairing.on_state((0.0,))          # state first: waits for its input
+    assert s.computed == [] and s.pairing.waiting
+    s.pairing.on_input((0.0,))
+    s.pairing.on_input((0.001,))        # input first: waits for its state
+    assert s.computed == [(0.0, 0.0)] and not s.pairing.waiting
+    s.pairing.on_state((0.001,))
+    assert s.computed == [(0.0, 0.0), (0.001, 0.001)]
+    assert s.pairing.last_t() == 0.001 and s.pairing.late == 0
+
+
+def test_step_pairing_serves_a_starved_step_late_and_answers_repeats():
+    s = _Steps()
+    s.pairing.on_state((0.0,))
+    s.pairing.on_input((0.0,))
+    s.pairing.on_state((0.0,))          # the plant re-offers the step just served
+    assert s.repeated == 1 and s.computed == [(0.0, 0.0)]
+    s.pairing.on_state((0.001,))        # its input never comes ...
+    s.pairing.on_state((0.001,))        # ... a repeat while it waits changes nothing
+    assert s.computed == [(0.0, 0.0)] and s.repeated == 1
+    s.pairing.on_state((0.002,))        # ... the next state: step 0.001 late, latest input
+    assert s.computed[-1] == (0.001, 0.0) and s.pairing.late == 1
+    s.pairing.on_input((0.002,))
+    assert s.computed[-1] == (0.002, 0.002)
+
+
+def test_step_pairing_restarts_when_time_goes_back():
+    s = _Steps()
+    for t in (0.0, 0.001):
+        s.pairing.on_state((t,))
+        s.pairing.on_input((t,))
+    s.pairing.on_state((0.0,))          # a new run
+    assert s.restarts == [0.0] and s.pairing.time_resets == 1
+    assert s.pairing.last_t(default=-1.0) == -1.0
+    s.pairing.on_input((0.0,))
+    assert s.computed[-1] == (0.0, 0.0)
+
+
+def test_step_pairing_refused_step_is_not_served():
+    s = _Steps(refuse={0.0})
+    s.pairing.on_state((0.0,))
+    s.pairing.on_input((0.0,))
+    assert s.pairing.last_t(default=-1.0) == -1.0
+    s.pairing.on_state((0.0,))          # not a repeat of a served step: computed again
+    assert s.repeated == 0 and s.computed == [(0.0, 0.0), (0.0, 0.0)]
+
+
+def test_step_pairing_realtime_uses_the_latest_input_at_once():
+    s = _Steps(realtime=True)
+    s.pairing.on_state((0.0,))          # the first state waits for a first input
+    s.pairing.on_input((0.0,))
+    s.pairing.on_state((0.001,))        # then each state at once, input one sample old
+    s.pairing.on_state((0.002,))
+    assert s.computed == [(0.0, 0.0), (0.001, 0.0), (0.002, 0.0)]
+    s.pairing.on_input((0.002,))        # an input with no state waiting computes nothing
+    assert len(s.computed) == 3 and s.pairing.late == 0
+
+
 # ----------------------------------------------------------------------------- run()
 
 NODE_SCRIPT = '''\

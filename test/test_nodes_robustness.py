@@ -283,7 +283,7 @@ def test_a_repeated_state_stamp_is_answered_from_cache_never_recomputed(graph):
     probe.send(c.STATE, state(0.001))           # a repeat after the step: the same answer
     spin_until(executor, lambda: len(valves(0.001)) == 2, TIMEOUT_S, 'the repeated valve_1')
     assert valves(0.001)[1] == valves(0.001)[0]
-    assert nodes['force_controller'].late == 0
+    assert nodes['force_controller'].pairing.late == 0
 
 
 @pytest.mark.ros
@@ -307,4 +307,4 @@ def test_realtime_controllers_compute_each_state_with_the_latest_input(graph):
                    f'valve_{k}')
         expect = model.step(3.0e5, 3.0e5, -0.001 + k * 1e-5, 0.01, 10.0, 0.0)
         assert probe.received[c.VALVE_CMD][-1] == (k * 0.001, expect.u_sat, expect.voltage)
-    assert node.late == 0 and node.pending is None
+    assert node.pairing.late == 0 and not node.pairing.waiting

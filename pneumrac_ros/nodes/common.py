@@ -9,10 +9,16 @@
   ``Float64MultiArray`` of a contract topic; :class:`InputCheck` refuses malformed
   input (wrong label, wrong size, NaN/inf) and counts and reports what it dropped.
 - QoS by meaning: :data:`STATE_QOS`, :data:`COMMAND_QOS`, :data:`LATCHED_QOS`.
+- Node helpers: :class:`Publisher` (a contract topic with its reused message),
+  :class:`Diagnostics` (``~/diagnostics`` counters), :class:`PendingChanges`
+  (accepted parameter changes held for the next step), :class:`StepPairing`
+  (which state a controller computes with which input), the steady clock of the
+  wall-time timers.
 - :func:`run`: the body of every ``main()``: init, build, spin, safe shutdown.
 """
 
 import contextlib
+import copy
 import math
 import signal
 import sys
@@ -22,6 +28,7 @@ import time
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -38,6 +45,7 @@ __all__ = [
     'STATE_QOS', 'COMMAND_QOS', 'LATCHED_QOS',
     'descriptor', 'declare_from_schema',
     'make_msg', 'InputCheck',
+    'Publisher', 'Diagnostics', 'PendingChanges', 'StepPairing', 'steady_clock', 'watchdog_period',
     'run', 'request_stop', 'user_args',
 ]
 
@@ -291,6 +299,170 @@ class InputCheck:
                 self._last_warning = now
                 self._unreported = 0
         return None
+
+
+# ----------------------------------------------------------------------------- node helpers
+
+def watchdog_period(watchdog_s):
+    """Check period of a wall-time watchdog: a quarter of it, within 5-50 ms."""
+    return min(max(0.25 * watchdog_s, 0.005), 0.05)
+
+
+def steady_clock():
+    """The clock of every wall-time timer of the nodes (watchdogs, timeouts, realtime)."""
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+class Diagnostics:
+    """A node's counters on ``~/diagnostics``: a latched, self-describing Float64MultiArray.
+
+    ``fields`` names the values (element 0 is the node's last sample time t, like
+    every topic of the contract). ``update(now)`` publishes when something was
+    marked changed (at most every 0.1 s) and at least once a second.
+    """
+
+    def __init__(self, node, fields, values):
+        self.fields = tuple(fields)
+        self.values = values
+        self.pub = node.create_publisher(Float64MultiArray, '~/diagnostics', LATCHED_QOS)
+        n = len(self.fields)
+        self.msg = Float64MultiArray()
+        self.msg.layout.dim = [MultiArrayDimension(label=','.join(self.fields), size=n, stride=n)]
+        self.dirty = True
+        self.last = -math.inf
+
+    def mark(self):
+        self.dirty = True
+
+    def update(self, now):
+        if (self.dirty and now - self.last >= 0.1) or now - self.last >= 1.0:
+            self.publish(now)
+
+    def publish(self, now=None):
+        self.last = time.monotonic() if now is None else now
+        self.dirty = False
+        v = self.values()
+        self.msg.data = [float(v[k]) for k in self.fields]
+        self.pub.publish(self.msg)
+
+
+#: History of the loop's publishers. The loop itself never has more than one sample
+#: of a topic in flight, but a passive subscriber (a recorder, a test's collector)
+#: that stalls for a moment (a GC pause, a descheduled process) needs what it missed
+#: retransmitted from the writer's history: with common's depth 10 a test collector
+#: on this 2-core machine now and then lost a run of 50-80 samples at ~1000 steps/s;
+#: with 1000 (1 s at 1 kHz, ~100 kB) it has not in any run so far. Subscriptions
+#: keep common's depth. (Reliable, keep-last: a slow reader never blocks the loop.)
+HISTORY_DEPTH = 1000
+
+
+class Publisher:
+    """A contract topic's publisher with its reused message: ``publish(values)``."""
+
+    def __init__(self, node, topic, qos):
+        if qos.history == HistoryPolicy.KEEP_LAST and qos.depth < HISTORY_DEPTH:
+            qos = copy.copy(qos)
+            qos.depth = HISTORY_DEPTH
+        self.pub = node.create_publisher(Float64MultiArray, contract.relative(topic), qos)
+        self.msg = make_msg(topic)
+
+    def publish(self, values):
+        self.msg.data = values
+        self.pub.publish(self.msg)
+
+
+class PendingChanges:
+    """Accepted parameter changes, held until the next control step takes them."""
+
+    def __init__(self):
+        self.changes = {}
+
+    def __call__(self, changes):        # the apply() hook of common.declare_from_schema
+        self.changes.update(changes)
+
+    def take(self):
+        changes, self.changes = self.changes, {}
+        return changes
+
+
+class StepPairing:
+    """Which state sample a controller computes with which input, and when.
+
+    Shared by the force and MRAC controllers: both compute one step per state
+    sample (t, ...) with an input stamped t (lockstep) or their latest input
+    (realtime). The node gives three hooks:
+
+    - ``compute(state, inp)``: the step; returns True when it published (a step
+      refused for a non-finite output is not served: a repeat of its stamp is then
+      computed again rather than answered from the cache);
+    - ``repeat()``: answer a repeated stamp of the step just served (the lockstep
+      plant re-offers a state while it waits) with the cached output;
+    - ``restart(t)``: the state time went back (a new run): reset the controller.
+
+    Lockstep: step k is computed as soon as both state_k and the input stamped t_k
+    are here, whichever comes second, so a lockstep run equals the offline one. If
+    state_(k+1) arrives while step k still waits for its input (an upstream node
+    late or gone), step k is served late with the latest input (counted in
+    ``late``), so the output keeps following the last input. A repeated stamp
+    changes nothing while its step waits: no step is computed twice, or early.
+
+    Realtime: every state is computed at once with the latest input (one sample
+    old), so the state-to-output path is a single hop; only the first state waits
+    for a first input.
+    """
+
+    def __init__(self, realtime, compute, repeat, restart):
+        self.realtime = bool(realtime)
+        self._compute = compute
+        self._repeat = repeat
+        self._restart = restart
+        self.pending = None          # the latest state, not yet served
+        self.latest = None           # the latest input
+        self.served_t = -math.inf    # t of the last step served
+        self.late = self.repeats = self.time_resets = 0
+
+    @property
+    def waiting(self):
+        """A state is here and its step waits for its input."""
+        return self.pending is not None
+
+    def last_t(self, default=0.0):
+        """t of the last step served, ``default`` before the first."""
+        return self.served_t if math.isfinite(self.served_t) else default
+
+    def on_state(self, state):
+        t = state[0]
+        if t == self.served_t:
+            self.repeats += 1
+            self._repeat()
+            return
+        if t < self.served_t or (self.pending is not None and t < self.pending[0]):
+            self.time_resets += 1
+            self.served_t = -math.inf
+            self.pending = None
+            self._restart(t)
+        if self.realtime:
+            if self.latest is not None:
+                self._serve(state, self.latest)
+            else:
+                self.pending = state
+            return
+        if self.pending is not None and self.pending[0] < t and self.latest is not None:
+            self.late += 1
+            self._serve(self.pending, self.latest)
+        self.pending = state
+        if self.latest is not None and self.latest[0] == t:
+            self._serve(state, self.latest)
+
+    def on_input(self, inp):
+        self.latest = inp
+        if self.pending is not None and (self.realtime or self.pending[0] == inp[0]):
+            self._serve(self.pending, inp)
+
+    def _serve(self, state, inp):
+        self.pending = None
+        if self._compute(state, inp):
+            self.served_t = state[0]
 
 
 # ----------------------------------------------------------------------------- main()

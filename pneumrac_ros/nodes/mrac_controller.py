@@ -11,10 +11,10 @@ the reference stamped t_k, with dt = t_k - t_{k-1} rounded to the nanosecond (0 
 the first step), exactly as ``core.runner.run`` does; if state_{k+1} arrives
 first (reference late or gone), step k is computed late with the latest
 reference. Realtime (``realtime`` True): every state is computed at once with the
-latest reference (one sample old). A repeated
-state stamp is answered with the cached force command once the step is done, and
-changes nothing while it waits. A state whose t goes back starts a new run
-(``MracController.reset()``). Without ``r_dot`` in the reference (the contract of
+latest reference (one sample old). A repeated state stamp is answered with the
+cached force command once the step is done, and changes nothing while it waits
+(the pairing is ``common.StepPairing``, shared with the force controller). A
+state whose t goes back starts a new run (``MracController.reset()``). Without ``r_dot`` in the reference (the contract of
 now) r_dot = 0 is used, which is exact for steps and squares only.
 
 Watchdog (wall time, ``watchdog_s``): when no state has arrived for longer than
@@ -42,7 +42,7 @@ from .. import contract as c
 from ..core.errors import NonFiniteInputError
 from ..core.mrac import MracController
 from . import common
-from .force_controller import Diagnostics, PendingChanges, Publisher, steady_clock, watchdog_period
+from .common import Diagnostics, PendingChanges, Publisher, StepPairing, steady_clock, watchdog_period
 
 NODE = 'mrac_controller'
 DIAGNOSTICS = ('t', 'steps', 'late_steps', 'repeats', 'dropped_state', 'dropped_reference',
@@ -75,7 +75,8 @@ class MracControllerNode(Node):
         #: realtime timing: compute on each state with the latest inputs (the schema's
         #: ``mode`` if this node gets one; bringup sets it from plant_sim's mode). Off:
         #: lockstep timing, step k waits for the input stamped t_k.
-        self.realtime = self.params.get('mode', 'lockstep') == 'realtime'
+        self.pairing = StepPairing(self.params.get('mode', 'lockstep') == 'realtime',
+                                   self._compute, self._repeat, self._restart)
 
         log = self.get_logger()
         self.state_in = common.InputCheck(c.STATE, log)
@@ -88,18 +89,23 @@ class MracControllerNode(Node):
                                  common.STATE_QOS)
         self.create_service(Trigger, '~/reset_estimates', self._on_reset_estimates)
 
-        self.pending = None
-        self.ref = None
         self.prev_t = None           # t of the previous step (for dt)
-        self.served_t = -math.inf
-        self.cached_cmd = None
+        self.cached_cmd = None       # the force command of the last step, for a repeated stamp
         self.state_wall = None
         self.stale = False
-        self.steps = self.late = self.repeats = self.nonfinite = 0
-        self.stale_events = self.held = self.time_resets = self.resets = 0
+        self.steps = self.nonfinite = self.stale_events = self.held = self.resets = 0
         self.diag = Diagnostics(self, DIAGNOSTICS, self.counters)
         self.create_timer(watchdog_period(self.params['watchdog_s']), self._on_watchdog,
                           clock=steady_clock())
+
+    @property
+    def realtime(self):
+        """Realtime timing (each state at once with the latest input); False: lockstep."""
+        return self.pairing.realtime
+
+    @realtime.setter
+    def realtime(self, on):
+        self.pairing.realtime = bool(on)
 
     # ------------------------------------------------------------------ inputs
     def _on_state(self, msg):
@@ -112,47 +118,25 @@ class MracControllerNode(Node):
             self.stale = False
             self.diag.mark()
             self.get_logger().info(f'state back at t = {state[0]:.6f} s')
-        t = state[0]
-        if t == self.served_t:
-            if self.cached_cmd is not None:
-                self.repeats += 1
-                self.pub_cmd.publish(self.cached_cmd)
-            return
-        if t < self.served_t or (self.pending is not None and t < self.pending[0]):
-            self.time_resets += 1
-            self.get_logger().warning(f'state time went back to t = {t:.6f} s: new run, '
-                                      'controller reset')
-            self._apply_changes()
-            self.ctrl.reset()
-            self.prev_t = None
-            self.served_t = -math.inf
-            self.cached_cmd = None
-            self.pending = None
-        if self.realtime:
-            # realtime: every state is computed at once with the latest reference
-            # (one sample old), so the state-to-valve path is a single hop
-            if self.ref is not None:
-                self._compute(state, self.ref)
-            else:
-                self.pending = state     # the first step waits for a first input
-            return
-        if self.pending is not None and self.pending[0] < t and self.ref is not None:
-            # the pending step never got its input and a newer state is here: serve it
-            # late with the latest one (realtime; a repeat of the same t is not this)
-            self.late += 1
-            self._compute(self.pending, self.ref)
-        self.pending = state
-        if self.ref is not None and self.ref[0] == t:
-            self._compute(state, self.ref)
+        self.pairing.on_state(state)
 
     def _on_ref(self, msg):
         ref = self.ref_in(msg)
         if ref is None:
             self.diag.mark()
             return
-        self.ref = ref
-        if self.pending is not None and (self.realtime or self.pending[0] == ref[0]):
-            self._compute(self.pending, ref)
+        self.pairing.on_input(ref)
+
+    def _repeat(self):
+        self.pub_cmd.publish(self.cached_cmd)
+
+    def _restart(self, t):
+        self.get_logger().warning(f'state time went back to t = {t:.6f} s: new run, '
+                                  'controller reset')
+        self._apply_changes()
+        self.ctrl.reset()
+        self.prev_t = None
+        self.cached_cmd = None
 
     # ------------------------------------------------------------------ one step
     def _apply_changes(self):
@@ -161,7 +145,7 @@ class MracControllerNode(Node):
             self.ctrl.set_params(changes)
 
     def _compute(self, state, ref):
-        self.pending = None
+        """One step; True when it was published (common.StepPairing's compute hook)."""
         self._apply_changes()
         t, x, xdot, xddot = state[0], state[1], state[2], state[3]
         r = ref[1]
@@ -175,26 +159,25 @@ class MracControllerNode(Node):
         try:
             mo = self.ctrl.step(dt, x, xdot, xddot, r, r_dot)
         except NonFiniteInputError as exc:
-            self._refuse(t, str(exc))
-            return
+            return self._refuse(t, str(exc))
         cmd = (t, mo.fd, mo.fd_dot)
         mstate = (t, mo.xm, mo.xm_dot, mo.xm_ddot, mo.e, mo.e_dot, mo.e1,
                   mo.fv_hat, mo.fcpos_hat, mo.fcneg_hat)
         self.prev_t = t
         if not (all(map(math.isfinite, cmd)) and all(map(math.isfinite, mstate))):
-            self._refuse(t, 'the MRAC law gave a non-finite output')
-            return
-        self.served_t = t
+            return self._refuse(t, 'the MRAC law gave a non-finite output')
         self.steps += 1
         self.cached_cmd = cmd
         self.pub_mstate.publish(mstate)
         self.pub_cmd.publish(cmd)
+        return True
 
     def _refuse(self, t, why):
         self.nonfinite += 1
         self.diag.mark()
         self.get_logger().warning(f'step at t = {t:.6f} s not published: {why} '
                                   f'({self.nonfinite} so far)', throttle_duration_sec=1.0)
+        return False
 
     # ------------------------------------------------------------------ service
     def _on_reset_estimates(self, request, response):
@@ -213,7 +196,7 @@ class MracControllerNode(Node):
     def _on_watchdog(self):
         now = time.monotonic()
         limit = self.params['watchdog_s']
-        if (not self.stale and self.state_wall is not None and self.pending is None
+        if (not self.stale and self.state_wall is not None and not self.pairing.waiting
                 and now - self.state_wall > limit):
             self.stale = True
             self.ctrl.hold = True
@@ -225,12 +208,13 @@ class MracControllerNode(Node):
 
     # ------------------------------------------------------------------ diagnostics
     def counters(self):
-        return dict(t=self.served_t if math.isfinite(self.served_t) else 0.0, steps=self.steps,
-                    late_steps=self.late, repeats=self.repeats,
+        pairing = self.pairing
+        return dict(t=pairing.last_t(), steps=self.steps,
+                    late_steps=pairing.late, repeats=pairing.repeats,
                     dropped_state=self.state_in.dropped, dropped_reference=self.ref_in.dropped,
                     nonfinite_output=self.nonfinite, stale=self.stale,
                     stale_events=self.stale_events, hold=self.ctrl.hold,
-                    held_steps=self.held, time_resets=self.time_resets, resets=self.resets)
+                    held_steps=self.held, time_resets=pairing.time_resets, resets=self.resets)
 
 
 def main(args=None):

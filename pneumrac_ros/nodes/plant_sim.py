@@ -54,7 +54,7 @@ from .. import contract as c
 from ..core.plant import Plant
 from ..core.valve import NULL_VOLTAGE
 from . import common
-from .force_controller import Diagnostics, PendingChanges, Publisher, steady_clock
+from .common import Diagnostics, PendingChanges, Publisher, steady_clock
 
 NODE = 'plant_sim'
 # Extra settle after the peers are seen, so every endpoint pair finishes matching.

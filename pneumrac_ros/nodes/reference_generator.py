@@ -32,7 +32,7 @@ from .. import contract as c
 from ..core.errors import TrajectoryError
 from ..core.reference import Reference, load_csv
 from . import common
-from .force_controller import Diagnostics, PendingChanges, Publisher, steady_clock
+from .common import Diagnostics, PendingChanges, Publisher, steady_clock
 
 NODE = 'reference_generator'
 DIAGNOSTICS = ('t', 'steps', 'dropped_state', 'nonfinite_output', 'finished', 'rejected_changes')
