@@ -157,8 +157,8 @@ def test_bad_input_is_dropped_counted_and_never_passed_on(graph, name, inputs, o
     expected = {name: {f'dropped_{c.relative(t).split("/")[-1]}': 5 for t in inputs}}
     spin_until(executor, lambda: counted(probe, expected), TIMEOUT_S,
                f'the drop counters {expected} (got {probe.diag})')
-    checks = {t: getattr(node, a) for t, a in ((c.STATE, 'state_in'), (c.FORCE_CMD, 'cmd_in'),
-                                               (c.REFERENCE, 'ref_in')) if t in inputs}
+    checks = {t: getattr(node, a) for t, a in ((c.STATE, 'state_in'), (c.FORCE_CMD, 'input_in'),
+                                               (c.REFERENCE, 'input_in')) if t in inputs}
     for check in checks.values():
         assert check.drops == {'label': 1, 'size': 1, 'non_finite': 3}
     if name == 'mrac_controller':

@@ -45,7 +45,7 @@ __all__ = [
     'STATE_QOS', 'COMMAND_QOS', 'LATCHED_QOS',
     'descriptor', 'declare_from_schema',
     'make_msg', 'InputCheck',
-    'Publisher', 'Diagnostics', 'PendingChanges', 'StepPairing', 'steady_clock', 'watchdog_period',
+    'Publisher', 'Diagnostics', 'PendingChanges', 'StepPairing', 'PairedController', 'steady_clock', 'watchdog_period',
     'run', 'request_stop', 'user_args',
 ]
 
@@ -463,6 +463,67 @@ class StepPairing:
         self.pending = None
         if self._compute(state, inp):
             self.served_t = state[0]
+
+
+class PairedController:
+    """The input side the two controller nodes share (a mixin for an rclpy Node).
+
+    The node sets, in ``__init__``: ``pairing`` (a :class:`StepPairing` with the hooks
+    ``_compute``, ``_repeat`` and ``_restart``), ``state_in`` and ``input_in``
+    (:class:`InputCheck`), ``diag`` (:class:`Diagnostics`), ``out`` (the
+    :class:`Publisher` the plant waits for), ``cached`` (its last values) and
+    ``nonfinite`` (a counter), and defines ``_compute(state, inp)`` (which returns
+    ``self._refuse(t, why)`` for a step it does not publish) and ``_new_run()``. It subscribes ``_on_state``
+    and ``_on_input``. ``state_wall`` and ``stale`` feed the node's watchdog.
+    """
+
+    #: appended to the log line when the state comes back after a stall
+    RECOVERY = ''
+
+    @property
+    def realtime(self):
+        """Realtime timing (each state at once with the latest input); False: lockstep."""
+        return self.pairing.realtime
+
+    @realtime.setter
+    def realtime(self, on):
+        self.pairing.realtime = bool(on)
+
+    def _on_state(self, msg):
+        state = self.state_in(msg)
+        if state is None:
+            self.diag.mark()
+            return
+        self.state_wall = time.monotonic()
+        if self.stale:
+            self.stale = False
+            self.diag.mark()
+            self.get_logger().info(f'state back at t = {state[0]:.6f} s{self.RECOVERY}')
+        self.pairing.on_state(state)
+
+    def _on_input(self, msg):
+        inp = self.input_in(msg)
+        if inp is None:
+            self.diag.mark()
+            return
+        self.pairing.on_input(inp)
+
+    def _repeat(self):
+        self.out.publish(self.cached)
+
+    def _restart(self, t):
+        self.get_logger().warning(f'state time went back to t = {t:.6f} s: new run, '
+                                  'controller reset')
+        self.cached = None
+        self._new_run()
+
+    def _refuse(self, t, why):
+        """A step not published (non-finite input or output): counted in ``nonfinite``."""
+        self.nonfinite += 1
+        self.diag.mark()
+        self.get_logger().warning(f'step at t = {t:.6f} s not published: {why} '
+                                  f'({self.nonfinite} so far)', throttle_duration_sec=1.0)
+        return False
 
 
 # ----------------------------------------------------------------------------- main()

@@ -46,14 +46,17 @@ from ..core.errors import NonFiniteInputError
 from ..core.smc import ForceController
 from ..core.valve import NULL_VOLTAGE
 from . import common
-from .common import Diagnostics, PendingChanges, Publisher, StepPairing, steady_clock, watchdog_period
+from .common import (Diagnostics, PairedController, PendingChanges, Publisher, StepPairing,
+                     steady_clock, watchdog_period)
 
 NODE = 'force_controller'
 DIAGNOSTICS = ('t', 'steps', 'late_steps', 'repeats', 'dropped_state', 'dropped_force_cmd',
                'nonfinite_output', 'stale', 'stale_events', 'time_resets')
 
 
-class ForceControllerNode(Node):
+class ForceControllerNode(PairedController, Node):
+
+    RECOVERY = ': controlling again'      # the log line when the state comes back
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE, **node_kwargs)
@@ -68,15 +71,15 @@ class ForceControllerNode(Node):
 
         log = self.get_logger()
         self.state_in = common.InputCheck(c.STATE, log)
-        self.cmd_in = common.InputCheck(c.FORCE_CMD, log)
-        self.pub_valve = Publisher(self, c.VALVE_CMD, common.COMMAND_QOS)
+        self.input_in = common.InputCheck(c.FORCE_CMD, log)
+        self.out = Publisher(self, c.VALVE_CMD, common.COMMAND_QOS)
         self.pub_fstate = Publisher(self, c.FORCE_STATE, common.STATE_QOS)
         self.create_subscription(Float64MultiArray, c.relative(c.STATE), self._on_state,
                                  common.STATE_QOS)
-        self.create_subscription(Float64MultiArray, c.relative(c.FORCE_CMD), self._on_cmd,
+        self.create_subscription(Float64MultiArray, c.relative(c.FORCE_CMD), self._on_input,
                                  common.COMMAND_QOS)
 
-        self.cached_valve = None     # the valve command of the last step, for a repeated stamp
+        self.cached = None           # the valve command of the last step, for a repeated stamp
         self.state_wall = None       # wall time of the last state
         self.stale = False
         self._last_null = 0.0
@@ -85,45 +88,10 @@ class ForceControllerNode(Node):
         self.create_timer(watchdog_period(self.params['watchdog_s']), self._on_watchdog,
                           clock=steady_clock())
 
-    @property
-    def realtime(self):
-        """Realtime timing (each state at once with the latest input); False: lockstep."""
-        return self.pairing.realtime
-
-    @realtime.setter
-    def realtime(self, on):
-        self.pairing.realtime = bool(on)
-
-    # ------------------------------------------------------------------ inputs
-    def _on_state(self, msg):
-        state = self.state_in(msg)
-        if state is None:
-            self.diag.mark()
-            return
-        self.state_wall = time.monotonic()
-        if self.stale:
-            self.stale = False
-            self.diag.mark()
-            self.get_logger().info(f'state back at t = {state[0]:.6f} s: controlling again')
-        self.pairing.on_state(state)
-
-    def _on_cmd(self, msg):
-        cmd = self.cmd_in(msg)
-        if cmd is None:
-            self.diag.mark()
-            return
-        self.pairing.on_input(cmd)
-
-    def _repeat(self):
-        self.pub_valve.publish(self.cached_valve)
-
-    def _restart(self, t):
-        self.get_logger().warning(f'state time went back to t = {t:.6f} s: new run, '
-                                  'controller reset')
-        self.ctrl.reset()
-        self.cached_valve = None
-
     # ------------------------------------------------------------------ one step
+    def _new_run(self):
+        self.ctrl.reset()
+
     def _compute(self, state, cmd):
         """One step; True when it was published (common.StepPairing's compute hook)."""
         changes = self.changes.take()
@@ -140,17 +108,10 @@ class ForceControllerNode(Node):
         if not (all(map(math.isfinite, valve)) and all(map(math.isfinite, fstate))):
             return self._refuse(t, 'the force law gave a non-finite output')
         self.steps += 1
-        self.cached_valve = valve
-        self.pub_valve.publish(valve)    # first: the plant is waiting for it
+        self.cached = valve
+        self.out.publish(valve)    # first: the plant is waiting for it
         self.pub_fstate.publish(fstate)
         return True
-
-    def _refuse(self, t, why):
-        self.nonfinite += 1
-        self.diag.mark()
-        self.get_logger().warning(f'step at t = {t:.6f} s not published: {why} '
-                                  f'({self.nonfinite} so far)', throttle_duration_sec=1.0)
-        return False
 
     # ------------------------------------------------------------------ watchdog
     def _on_watchdog(self):
@@ -172,20 +133,20 @@ class ForceControllerNode(Node):
 
     def _publish_null(self, now):
         self._last_null = now
-        self.pub_valve.publish((self.pairing.last_t(), 0.0, NULL_VOLTAGE))
+        self.out.publish((self.pairing.last_t(), 0.0, NULL_VOLTAGE))
 
     def on_shutdown(self):
         """Leave the valve at null when the node stops (called by common.run)."""
         if self.state_wall is not None:
             self._publish_null(time.monotonic())
-            self.pub_valve.pub.wait_for_all_acked(Duration(seconds=0.2))
+            self.out.pub.wait_for_all_acked(Duration(seconds=0.2))
 
     # ------------------------------------------------------------------ diagnostics
     def counters(self):
         pairing = self.pairing
         return dict(t=pairing.last_t(), steps=self.steps,
                     late_steps=pairing.late, repeats=pairing.repeats,
-                    dropped_state=self.state_in.dropped, dropped_force_cmd=self.cmd_in.dropped,
+                    dropped_state=self.state_in.dropped, dropped_force_cmd=self.input_in.dropped,
                     nonfinite_output=self.nonfinite, stale=self.stale,
                     stale_events=self.stale_events, time_resets=pairing.time_resets)
 

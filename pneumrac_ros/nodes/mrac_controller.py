@@ -42,7 +42,8 @@ from .. import contract as c
 from ..core.errors import NonFiniteInputError
 from ..core.mrac import MracController
 from . import common
-from .common import Diagnostics, PendingChanges, Publisher, StepPairing, steady_clock, watchdog_period
+from .common import (Diagnostics, PairedController, PendingChanges, Publisher, StepPairing,
+                     steady_clock, watchdog_period)
 
 NODE = 'mrac_controller'
 DIAGNOSTICS = ('t', 'steps', 'late_steps', 'repeats', 'dropped_state', 'dropped_reference',
@@ -65,7 +66,7 @@ def sample_interval(t, t_prev):
     return round((t - t_prev) * 1e9) / 1e9
 
 
-class MracControllerNode(Node):
+class MracControllerNode(PairedController, Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE, **node_kwargs)
@@ -80,17 +81,17 @@ class MracControllerNode(Node):
 
         log = self.get_logger()
         self.state_in = common.InputCheck(c.STATE, log)
-        self.ref_in = common.InputCheck(c.REFERENCE, log)
-        self.pub_cmd = Publisher(self, c.FORCE_CMD, common.COMMAND_QOS)
+        self.input_in = common.InputCheck(c.REFERENCE, log)
+        self.out = Publisher(self, c.FORCE_CMD, common.COMMAND_QOS)
         self.pub_mstate = Publisher(self, c.MRAC_STATE, common.STATE_QOS)
         self.create_subscription(Float64MultiArray, c.relative(c.STATE), self._on_state,
                                  common.STATE_QOS)
-        self.create_subscription(Float64MultiArray, c.relative(c.REFERENCE), self._on_ref,
+        self.create_subscription(Float64MultiArray, c.relative(c.REFERENCE), self._on_input,
                                  common.STATE_QOS)
         self.create_service(Trigger, '~/reset_estimates', self._on_reset_estimates)
 
         self.prev_t = None           # t of the previous step (for dt)
-        self.cached_cmd = None       # the force command of the last step, for a repeated stamp
+        self.cached = None           # the force command of the last step, for a repeated stamp
         self.state_wall = None
         self.stale = False
         self.steps = self.nonfinite = self.stale_events = self.held = self.resets = 0
@@ -98,47 +99,12 @@ class MracControllerNode(Node):
         self.create_timer(watchdog_period(self.params['watchdog_s']), self._on_watchdog,
                           clock=steady_clock())
 
-    @property
-    def realtime(self):
-        """Realtime timing (each state at once with the latest input); False: lockstep."""
-        return self.pairing.realtime
-
-    @realtime.setter
-    def realtime(self, on):
-        self.pairing.realtime = bool(on)
-
-    # ------------------------------------------------------------------ inputs
-    def _on_state(self, msg):
-        state = self.state_in(msg)
-        if state is None:
-            self.diag.mark()
-            return
-        self.state_wall = time.monotonic()
-        if self.stale:
-            self.stale = False
-            self.diag.mark()
-            self.get_logger().info(f'state back at t = {state[0]:.6f} s')
-        self.pairing.on_state(state)
-
-    def _on_ref(self, msg):
-        ref = self.ref_in(msg)
-        if ref is None:
-            self.diag.mark()
-            return
-        self.pairing.on_input(ref)
-
-    def _repeat(self):
-        self.pub_cmd.publish(self.cached_cmd)
-
-    def _restart(self, t):
-        self.get_logger().warning(f'state time went back to t = {t:.6f} s: new run, '
-                                  'controller reset')
+    # ------------------------------------------------------------------ one step
+    def _new_run(self):
         self._apply_changes()
         self.ctrl.reset()
         self.prev_t = None
-        self.cached_cmd = None
 
-    # ------------------------------------------------------------------ one step
     def _apply_changes(self):
         changes = self.changes.take()
         if changes:
@@ -167,17 +133,10 @@ class MracControllerNode(Node):
         if not (all(map(math.isfinite, cmd)) and all(map(math.isfinite, mstate))):
             return self._refuse(t, 'the MRAC law gave a non-finite output')
         self.steps += 1
-        self.cached_cmd = cmd
+        self.cached = cmd
         self.pub_mstate.publish(mstate)
-        self.pub_cmd.publish(cmd)
+        self.out.publish(cmd)
         return True
-
-    def _refuse(self, t, why):
-        self.nonfinite += 1
-        self.diag.mark()
-        self.get_logger().warning(f'step at t = {t:.6f} s not published: {why} '
-                                  f'({self.nonfinite} so far)', throttle_duration_sec=1.0)
-        return False
 
     # ------------------------------------------------------------------ service
     def _on_reset_estimates(self, request, response):
@@ -211,7 +170,7 @@ class MracControllerNode(Node):
         pairing = self.pairing
         return dict(t=pairing.last_t(), steps=self.steps,
                     late_steps=pairing.late, repeats=pairing.repeats,
-                    dropped_state=self.state_in.dropped, dropped_reference=self.ref_in.dropped,
+                    dropped_state=self.state_in.dropped, dropped_reference=self.input_in.dropped,
                     nonfinite_output=self.nonfinite, stale=self.stale,
                     stale_events=self.stale_events, hold=self.ctrl.hold,
                     held_steps=self.held, time_resets=pairing.time_resets, resets=self.resets)
