@@ -124,3 +124,70 @@ def test_colcon_build_installs_an_ament_python_package(tmp_path):
     assert (site[0] / PACKAGE / 'nodes' / 'common.py').is_file()
     assert (site[0] / PACKAGE / 'core' / 'params.py').is_file()
     assert not (site[0] / 'test').exists(), 'the tests must not be installed as a package'
+
+
+# ----------------------------------------------------------------------------- launch file
+# `launch` and `launch_ros` are not installable here (not on PyPI), so the launch file
+# is checked without them: its structure by parsing it, and its one piece of logic
+# (reading the params files for a namespaced loop) by running that function alone.
+
+LAUNCH = os.path.join(REPO, 'launch', 'sim.launch.py')
+
+
+def _launch_tree():
+    return ast.parse(open(LAUNCH, encoding='utf-8').read(), LAUNCH)
+
+
+def _launch_function(name):
+    """One top-level function of the launch file, executed on its own (it needs os, yaml)."""
+    import yaml
+    source = open(LAUNCH, encoding='utf-8').read()
+    tree = ast.parse(source, LAUNCH)
+    (fn,) = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == name]
+    namespace = {'os': os, 'yaml': yaml}
+    exec(compile(ast.Module(body=[fn], type_ignores=[]), LAUNCH, 'exec'), namespace)
+    return namespace[name]
+
+
+def test_launch_file_starts_the_loop_and_declares_its_arguments():
+    tree = _launch_tree()
+    assigns = {n.targets[0].id: n.value for n in tree.body
+               if isinstance(n, ast.Assign) and isinstance(n.targets[0], ast.Name)}
+    assert ast.literal_eval(assigns['PACKAGE']) == PACKAGE
+    nodes = ast.literal_eval(assigns['NODES'])
+    assert set(nodes) == {'plant_sim', 'force_controller', 'mrac_controller', 'reference_generator'}
+    assert nodes[0] == 'plant_sim', 'the run ends when the first action (the plant) exits'
+    assert set(nodes) | {'bag_recorder'} <= set(_setup_py_console_scripts())
+    declared = {n.args[0].value for n in ast.walk(tree) if isinstance(n, ast.Call)
+                and getattr(n.func, 'id', None) == 'DeclareLaunchArgument'}
+    assert declared == {'params_file', 'scenario', 'namespace', 'record', 'bag', 'use_sim_time'}
+    used = {n.args[0].value for n in ast.walk(tree) if isinstance(n, ast.Call)
+            and getattr(n.func, 'id', None) == 'LaunchConfiguration'}
+    assert used == declared, 'every declared argument is used, and only those'
+
+
+@pytest.mark.parametrize('scenario', ['step_60mm', 'step_60mm_payload', 'force_1hz'])
+def test_launch_file_namespaced_parameters_equal_the_params_files(scenario):
+    """With a namespace the launch file hands each node its sections as values: the same
+    parameters the node gets from the files without one."""
+    from pneumrac_ros.core import params as P
+    sections = _launch_function('_sections')
+    files = [os.path.join(REPO, 'config', 'paper.yaml'), P.scenario_path(scenario)]
+    expected = P.load_params(files)
+    for node in ('plant_sim', 'force_controller', 'mrac_controller', 'reference_generator'):
+        merged = {}
+        for values in sections(files, node):
+            merged.update(values)
+        schema = P.SCHEMA[node]
+        given = {k: v for k, v in merged.items() if k in schema}   # rclpy ignores the rest
+        assert given, f'{node}: no parameters from {files}'
+        for name, value in given.items():
+            assert schema[name].coerce(value, node) == expected[node][name], (node, name)
+        # and nothing a file sets for the node, by name or by /**, is lost
+        own = {}
+        for f in files:
+            doc = P.read_params_file(f)
+            own.update({k: v for k, v in doc.get('**', {}).items() if k in schema})
+            own.update(doc.get(node, {}))
+        assert 'mode' not in schema or 'mode' in own, 'paper.yaml sets mode under /**'
+        assert set(own) <= set(given), set(own) - set(given)
