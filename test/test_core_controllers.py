@@ -247,3 +247,94 @@ def test_mrac_dt_rules_and_non_finite_input():
     c.fcpos_hat = 9.0
     c.reset_estimates()
     assert c.fcpos_hat == 0.0
+
+
+# --- the limit cycle after a valve-command gap (benchmarks/command_gaps.py) -------------------
+
+def test_oscillation_about_a_model_at_rest_drives_both_coulomb_estimates_down():
+    """The mechanism: with the model at rest e' = -x', so Eq. 36 integrates
+    sat1 e1 ~ -|x'| and sat2 e1 ~ +|x'|: both estimates fall, whichever way the
+    piston swings. fc_mean_min (default 0) keeps their mean, the dissipative part, at
+    or above 0."""
+    def swing(**over):
+        c = MracController(mrac_params(fcpos_hat0=3.0, fcneg_hat0=3.0, gamma2=2000.0,
+                                       gamma3=2000.0, **over))  # paper.yaml's gains
+        c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+        for k in range(2000):  # a 1 mm peak-to-peak, 10 Hz oscillation about r = 0
+            w = 2 * math.pi * 10.0
+            x, xd = 0.0005 * math.sin(w * k * 1e-3), 0.0005 * w * math.cos(w * k * 1e-3)
+            c.step(1e-3, x, xd, 0.0, 0.0)
+        return c
+    off = swing(fc_mean_min=-40.0)
+    assert off.fcpos_hat < -10.0 and off.fcneg_hat < -10.0
+    on = swing()
+    assert 0.5 * (on.fcpos_hat + on.fcneg_hat) >= -1e-12
+    assert on.fcpos_hat < 3.0 and on.fcneg_hat < 3.0
+
+
+def test_mean_coulomb_projection_keeps_the_offset():
+    def after_one_step(fcp, fcn, **over):
+        c = MracController(mrac_params(fcpos_hat0=fcp, fcneg_hat0=fcn, gamma2=0.0, gamma3=0.0,
+                                       **over))
+        c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+        c.model.xm_dot = 0.05
+        c.step(1e-3, -0.0001, 0.05, 0.0, 0.0)  # moving, adapting (gains 0: only projection acts)
+        return c.fcpos_hat, c.fcneg_hat
+    assert_allclose(after_one_step(-8.0, -40.0), (16.0, -16.0))          # mean 0, offset 32 N kept
+    assert_allclose(after_one_step(-8.0, -40.0, fc_mean_min=1.0), (17.0, -15.0))
+    assert after_one_step(-8.0, -40.0, fc_mean_min=-40.0) == (-8.0, -40.0)  # off
+    assert after_one_step(-2.9, 11.2) == (-2.9, 11.2)    # the paper's payload estimates: untouched
+    assert_allclose(after_one_step(39.0, -40.0, fc_max=39.0, fc_mean_min=0.5), (39.0, -38.0))
+    c = MracController(mrac_params(coulomb_model='symmetric', fcpos_hat0=-5.0, gamma2=0.0))
+    c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+    c.step(1e-3, -0.0001, 0.05, 0.0, 0.0)
+    assert c.fcpos_hat == -5.0                         # the symmetric ablation is left to fc_min
+    with pytest.raises(P.ParameterError):
+        P.validate('mrac_controller', dict(P.defaults('mrac_controller'), fc_mean_min=50.0))
+
+
+def _gap_run(gap_start, gap_s, delay=0, duration=4.5, **mrac):
+    from collections import deque
+    from pneumrac_ros import contract as C
+    from pneumrac_ros.core import runner
+    values, _ = P.scenario_params('step_60mm')
+    values['mrac_controller'].update(mrac)
+    queue, held = deque([5.0] * delay), [5.0]
+
+    def hook(loop, k, t, voltage):
+        queue.append(voltage)
+        v = queue.popleft()
+        if gap_start - 1e-9 <= t < gap_start + gap_s - 1e-9:
+            return held[0]
+        held[0] = v
+        return v
+    a = runner.run(values, duration=duration, topics=(C.STATE, C.MRAC_STATE), valve_hook=hook)
+    w = slice(int(round((duration - 0.5) * 1000)), None)  # the last 0.5 s: at rest after a step
+    return (float(np.mean(np.abs(a[C.MRAC_STATE][w, 4]))) * 1e3,
+            float(np.ptp(a[C.STATE][w, 1])) * 1e3)
+
+
+def test_command_gap_no_longer_leaves_a_limit_cycle():
+    # 30 ms of held valve command 50 ms into the 2.5 s step (kv = 200, paper.yaml)
+    err, ptp = _gap_run(2.55, 0.030, fc_mean_min=-40.0)
+    assert err > 1.0 and ptp > 3.0                     # without the remedy: a ~5 mm limit cycle
+    err, ptp = _gap_run(2.55, 0.030)
+    assert err < 0.05 and ptp < 0.2                    # with it: back to sub-0.05 mm rest
+
+
+def test_command_gap_with_hardware_delay_recovers():
+    # hardware.yaml's kv = 100 with 2 ms of sample-to-command delay, a 10 ms gap at 0.62 s
+    err, ptp = _gap_run(0.62, 0.010, delay=2, duration=2.5, kv=100.0, fc_mean_min=-40.0)
+    assert ptp > 3.0
+    err, ptp = _gap_run(0.62, 0.010, delay=2, duration=2.5, kv=100.0)
+    assert err < 0.05 and ptp < 0.2
+
+
+def test_runner_valve_hook_identity_is_the_default_path():
+    from pneumrac_ros.core import runner
+    values, _ = P.scenario_params('step_60mm')
+    plain = runner.run(values, duration=0.3)
+    hooked = runner.run(values, duration=0.3, valve_hook=lambda loop, k, t, v: v)
+    assert plain.keys() == hooked.keys()
+    for topic in plain:
+        assert np.array_equal(plain[topic], hooked[topic])

@@ -25,7 +25,10 @@ Variants (parameter ``variant``):
     the sign of e changes. Optional plain integral action at rest
     (``rest_integral_gain``) is also there, off by default.
   * a dead zone on e1 (``e1_dead_zone``): no adaptation on sensor noise;
-  * projection of each estimate onto [fv_min, fv_max] / [fc_min, fc_max];
+  * projection of each estimate onto [fv_min, fv_max] / [fc_min, fc_max], and of
+    the mean Coulomb estimate (F_cpos^ + F_cneg^)/2 onto >= ``fc_mean_min``
+    (dissipative friction; the offset F_cpos^ - F_cneg^ stays free; asymmetric
+    model only);
   * ``freeze_adaptation`` (and a hold the node uses while its input is stale).
 - ``coulomb_model = symmetric``: one Coulomb parameter Fc^ sgn(x') (adapted with
   gamma2), the ablation of section 4; it is reported in both fcpos_hat and
@@ -226,3 +229,33 @@ class MracController:
             self.fv_hat = min(max(self.fv_hat, p['fv_min']), p['fv_max'])
             self.fcpos_hat = min(max(self.fcpos_hat, p['fc_min']), p['fc_max'])
             self.fcneg_hat = min(max(self.fcneg_hat, p['fc_min']), p['fc_max'])
+            self._project_dissipative(symmetric)
+
+    def _project_dissipative(self, symmetric):
+        """Extended (with projection): keep the Coulomb friction the estimates model dissipative.
+
+        (F_cpos^ + F_cneg^)/2 is the friction that opposes motion in both directions;
+        (F_cpos^ - F_cneg^)/2 is a constant offset (an unmodelled gravity load, section
+        5.3) and stays free. An oscillation about a model at rest (e' = -x') drives both
+        estimates down through Eq. 36 (sat1 e1 and sat2 e1 ~ -|x'|), and a negative mean
+        turns the feed-forward into a relay that pushes along the velocity and sustains
+        the oscillation (benchmarks/command_gaps.py). The mean is projected onto
+        >= fc_mean_min by shifting both estimates equally (the Euclidean projection onto
+        the half-plane, gamma2 = gamma3), so the offset is kept. The symmetric model (the
+        ablation of section 4) is left to fc_min: its one parameter has to carry the
+        offset too, and roaming is what that ablation shows.
+        """
+        if symmetric:
+            return
+        p = self.params
+        lo = p['fc_mean_min']
+        deficit = lo - 0.5 * (self.fcpos_hat + self.fcneg_hat)
+        if deficit <= 0.0:
+            return
+        hi = p['fc_max']
+        fcp, fcn = self.fcpos_hat + deficit, self.fcneg_hat + deficit
+        if fcp > hi:
+            fcp, fcn = hi, fcn + (fcp - hi)
+        elif fcn > hi:
+            fcp, fcn = fcp + (fcn - hi), hi
+        self.fcpos_hat, self.fcneg_hat = fcp, fcn

@@ -244,6 +244,11 @@ MRAC_PARAMS = [
     _p('fc_min', -40.0, 'Extended: lower bound of the Coulomb estimates (negative values carry '
        'an unmodelled gravity offset, section 5.3)', 'N'),
     _p('fc_max', 40.0, 'Extended: upper bound of the Coulomb estimates', 'N'),
+    _p('fc_mean_min', 0.0, 'Extended: lower bound of the mean (F_cpos^ + F_cneg^)/2 of the Coulomb '
+       'estimates, the friction that opposes motion both ways; both are shifted equally, the offset '
+       'F_cpos^ - F_cneg^ stays free. A negative mean is a relay pushing along the velocity that '
+       'sustains a limit cycle (benchmarks/command_gaps.py); asymmetric model only; fc_min (-40) turns it '
+       'off', 'N'),
     _p('e1_dead_zone', 2.0e-4, 'Extended: no adaptation while |e1| is below this (sensor noise)', 'm/s',
        lo=0.0),
     _p('adapt_error_max', 0.002, 'Extended: no adaptation while |e| exceeds this: a large model-following '
@@ -436,6 +441,8 @@ def cross_check(node, values, source=''):
             raise ParameterError('fv_min', 'must be <= fv_max', source)
         if values['fc_min'] > values['fc_max']:
             raise ParameterError('fc_min', 'must be <= fc_max', source)
+        if values['fc_mean_min'] > values['fc_max']:
+            raise ParameterError('fc_mean_min', 'must be <= fc_max', source)
     if node in ('plant_sim', 'force_controller'):
         if not values['area_b'] < values['area_a']:
             raise ParameterError('area_b', 'must be smaller than area_a (single-rod cylinder, A_r > 0)',

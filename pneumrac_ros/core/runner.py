@@ -42,10 +42,15 @@ class Loop:
         return d
 
 
-def run(params, duration=None, topics=None):
+def run(params, duration=None, topics=None, valve_hook=None):
     """Run one experiment; returns {topic: ndarray(n, nfields)}.
 
     ``topics`` limits what is kept (default: every topic of the contract).
+    ``valve_hook``, if given, is called as ``valve_hook(loop, k, t, voltage)`` after
+    step k's valve command and returns the voltage the plant gets instead (a
+    command gap, a transport delay; benchmarks/command_gaps.py). The recorded
+    /pneumrac/valve_cmd stays the controller's command. None (default): the plant
+    gets the command, exactly as without the argument.
     """
     loop = Loop(params)
     n = int(round(loop.duration(duration) / loop.dt)) + 1
@@ -93,5 +98,8 @@ def run(params, duration=None, topics=None):
         if rows_truth is not None:
             rows_truth[k] = plant.truth()
         if k + 1 < n:
-            state = plant.advance(fo.voltage)
+            if valve_hook is None:
+                state = plant.advance(fo.voltage)
+            else:
+                state = plant.advance(valve_hook(loop, k, t, fo.voltage))
     return out
