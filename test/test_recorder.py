@@ -262,9 +262,10 @@ def start_loop(listener, log_dir, files, observers):
 
 
 def wait_for_recorders(listener, recorders):
-    """Until every recorder's subscriptions are in the graph (it is up and subscribed)."""
+    """Until every recorder is up and subscribed (to the controllers' topics: its state
+    subscription comes once those have publishers, and the plant waits for it)."""
     listener.spin_until(
-        lambda: all(listener.graph_has_subscriber(c.STATE, r.ros_name) for r in recorders),
+        lambda: all(listener.graph_has_subscriber(c.VALVE_CMD, r.ros_name) for r in recorders),
         TIMEOUT_S, 'the recorders')
 
 
@@ -472,6 +473,8 @@ def test_make_recorder_in_process(context, tmp_path):
     recorder = make_recorder(context, path, topics=['pneumrac/state', 'pneumrac/reference'])
     talker = Node('talker', context=context)
     pub = talker.create_publisher(common.Float64MultiArray, 'pneumrac/state', common.STATE_QOS)
+    # a reference publisher: the recorder subscribes to the state once it hears the loop
+    talker.create_publisher(common.Float64MultiArray, 'pneumrac/reference', common.STATE_QOS)
     executor = EventsExecutor(context=context)
     executor.add_node(recorder)
     executor.add_node(talker)
@@ -491,6 +494,54 @@ def test_make_recorder_in_process(context, tmp_path):
     state = bags.read_bag(path).arrays[c.STATE]
     np.testing.assert_array_equal(state[:, 1], np.arange(500.0))
     assert sorted(p.name for p in path.iterdir()) == ['inproc_0.mcap', 'metadata.yaml']
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('wait_s', [60.0, 0.5])
+def test_recorder_subscribes_to_the_plant_once_it_hears_the_loop(context, tmp_path, wait_s):
+    """The state (and truth) subscriptions, which a lockstep plant waits for, come only once
+    every other recorded contract topic has a matched publisher (60 s: the loop appears),
+    or after wait_for_loop_s (0.5 s: one of the loop's topics never gets a publisher)."""
+    from rclpy.experimental import EventsExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from pneumrac_ros.nodes import common
+    from pneumrac_ros.nodes.bag_recorder import LOOP_TOPICS, PLANT_TOPICS, make_recorder
+
+    t_created = time.monotonic()
+    recorder = make_recorder(context, tmp_path / 'wait', parameter_overrides=[
+        Parameter('wait_for_loop_s', value=wait_s)])
+    talker = Node('talker', context=context)
+    executor = EventsExecutor(context=context)
+    executor.add_node(recorder)
+    executor.add_node(talker)
+
+    def publish_on(topics):
+        return [talker.create_publisher(common.Float64MultiArray, c.relative(t), common.STATE_QOS)
+                for t in topics]
+    try:
+        assert set(recorder.deferred) == set(PLANT_TOPICS)
+        assert set(LOOP_TOPICS) <= set(recorder.subs)
+        state_pub, = publish_on([c.STATE])
+        publish_on(LOOP_TOPICS[:-1])                   # all but one of the loop's topics
+        spin_until(executor, lambda: all(recorder.subs[t].get_publisher_count()
+                                         for t in LOOP_TOPICS[:-1]), 10.0, 'the loop publishers')
+        if wait_s > 10.0:
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.02)
+            assert c.STATE not in recorder.subs and state_pub.get_subscription_count() == 0
+            publish_on(LOOP_TOPICS[-1:])
+        spin_until(executor, lambda: state_pub.get_subscription_count() > 0, 10.0,
+                   'the state subscription')
+        if wait_s < 10.0:
+            assert time.monotonic() - t_created >= wait_s
+        assert set(PLANT_TOPICS) <= set(recorder.subs) and recorder.deferred == {}
+    finally:
+        executor.shutdown()
+        recorder.destroy_node()
+        talker.destroy_node()
 
 
 @pytest.mark.ros

@@ -373,6 +373,11 @@ BAG_RECORDER_PARAMS = [
        lo=0.0, read_only=True),
     _p('max_bag_size', 0, 'Start a new storage file when the current one holds about this many bytes '
        '(ros2 bag record --max-bag-size); 0: no split by size', 'bytes', lo=0, read_only=True),
+    _p('wait_for_loop_s', 5.0, 'Subscribe to the plant\'s topics (state, truth) only once every other '
+       'recorded contract topic has a matched publisher, or after this long: a lockstep plant that '
+       'waits for this recorder (state_subscribers) then starts only when the recorder hears the '
+       'whole loop, so the bag holds every topic from step 0. 0: subscribe to everything at once',
+       's', lo=0.0, hi=600.0, read_only=True),
 ]
 
 BAG_PLAYER_PARAMS = [

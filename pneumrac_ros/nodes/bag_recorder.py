@@ -18,8 +18,15 @@ topic) so a 1 kHz run of all topics loses nothing while the recorder catches up
 after a stall; what was received is counted per topic and logged as JSON when
 the recorder stops (``counts {...}``; ``BagRecorder.received`` in process).
 (A reliable keep-last publisher keeps only its own ``depth`` of unacknowledged
-messages, 10 for the nodes' QoS of ``common``: a recorder process starved of CPU
-for more than ten samples of a topic loses the oldest, whatever its own depth.)
+messages, ``common.HISTORY_DEPTH`` = 1000 for the loop's topics: a recorder process
+starved of CPU for more than a second of a 1 kHz topic loses the oldest, whatever
+its own depth.)
+
+Start-up. The plant's topics (state, truth) are subscribed last: only once every
+other recorded contract topic has a matched publisher, or after
+``wait_for_loop_s`` (5 s; warned). A lockstep plant that counts this recorder
+among its ``state_subscribers`` then starts when the recorder hears the whole
+loop, so the bag holds every topic from step 0 (the launch file relies on it).
 Receive order across topics can differ from the loop's by a millisecond (an
 output logged after the next state); ``bag_player``'s ``order: sample_time``
 plays by sample time.
@@ -56,6 +63,7 @@ import os
 import shutil
 import sqlite3
 import sys
+import time
 from pathlib import Path
 
 import yaml
@@ -89,6 +97,11 @@ MESSAGE_OVERHEAD = 47
 #: Messages taken per subscription when the recorder stops (what was queued, not more).
 DRAIN_LIMIT = 1_000_000
 DISCOVERY_PERIOD_S = 1.0
+#: Published by the plant (or the hardware bridge): subscribed last (``wait_for_loop_s``).
+PLANT_TOPICS = (c.STATE, c.PLANT_TRUTH)
+#: Published by the loop's other nodes, which are up before a lockstep plant's first step.
+LOOP_TOPICS = tuple(t for t in c.TOPICS if t not in PLANT_TOPICS)
+LOOP_CHECK_S = 0.05
 
 
 def parse_topics(text):
@@ -373,6 +386,9 @@ class BagRecorder(Node):
         self.subs = {}               # bag topic -> subscription
         self.pending = {}            # bag topic -> name to subscribe, type not known yet
         self._clock = self.get_clock()
+        recorded = {bag_topic(name) for name in names}
+        hold = p['wait_for_loop_s'] > 0.0 and not recorded.isdisjoint(LOOP_TOPICS)
+        self.deferred = {}           # bag topic -> name: the plant's, subscribed last
         for name in names:
             topic = bag_topic(name)
             if topic in self.received:
@@ -381,8 +397,14 @@ class BagRecorder(Node):
             msgtype = KNOWN_TYPES.get(topic)
             if msgtype is None:
                 self.pending[topic] = name
+            elif hold and topic in PLANT_TOPICS:
+                self.deferred[topic] = name
             else:
                 self._subscribe(topic, name, msgtype)
+        self._loop_wait = None
+        if self.deferred:
+            self._loop_t0 = time.monotonic()
+            self._loop_wait = self.create_timer(LOOP_CHECK_S, self._check_loop, clock=_steady())
         self.create_timer(p['flush_period_s'], self.flush, clock=_steady())
         self._discovery = None
         if self.pending:
@@ -393,6 +415,9 @@ class BagRecorder(Node):
             log.warning('this rosbags version offers no way to flush its storage writer: the bag '
                         'is safe only once closed (a SIGKILL loses the open chunk)')
         waiting = f'; waiting for the type of {", ".join(self.pending)}' if self.pending else ''
+        if self.deferred:
+            waiting += (f'; {", ".join(self.deferred)} once the loop\'s other topics have '
+                        f"publishers (at most wait_for_loop_s = {p['wait_for_loop_s']:g} s)")
         log.info(f"recording {len(self.subs)} topics to {self.path} ({p['storage']}, flush every "
                  f"{p['flush_period_s']:g} s){waiting}")
 
@@ -463,6 +488,33 @@ class BagRecorder(Node):
             self.get_logger().info(f'{topic}: recording {types[0]}')
         if not self.pending and self._discovery is not None:
             self._discovery.cancel()
+
+    def _check_loop(self):
+        """Subscribe to the plant's topics once the recorder hears the rest of the loop.
+
+        A lockstep plant starts when its state has ``state_subscribers`` matched
+        subscriptions; a recorder whose state subscription is one of them, and comes
+        only after its subscriptions to the controllers' topics have matched their
+        publishers, cannot miss a controller's first samples (discovery between two
+        processes can take a second or more on a busy machine, and the loop's
+        publishers keep no history for a late reader).
+        """
+        unmatched = [t for t in LOOP_TOPICS if t in self.subs
+                     and self.subs[t].get_publisher_count() == 0]
+        waited = time.monotonic() - self._loop_t0
+        if unmatched and waited < self.params['wait_for_loop_s']:
+            return
+        self._loop_wait.cancel()
+        log = self.get_logger()
+        if unmatched:
+            log.warning(f'no publisher on {", ".join(unmatched)} after {waited:.1f} s '
+                        f'(wait_for_loop_s): recording {", ".join(self.deferred)} anyway')
+        else:
+            log.info(f'the loop\'s topics have publishers ({waited:.2f} s): recording '
+                     f'{", ".join(self.deferred)} too')
+        for topic, name in self.deferred.items():
+            self._subscribe(topic, name, KNOWN_TYPES[topic])
+        self.deferred = {}
 
     # ------------------------------------------------------------------ flushing, closing
     def flush(self):
