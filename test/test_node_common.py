@@ -28,6 +28,8 @@ from pneumrac_ros.core.errors import ParameterError
 from pneumrac_ros.core.params import NODE_PARAMS, SCHEMA, defaults
 from pneumrac_ros.nodes import common
 
+from test_nodes_lockstep import retire_node
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TIMEOUT_S = 15.0
 
@@ -186,8 +188,7 @@ def test_live_changes_through_the_parameter_services(graph):
         assert set_remote(executor, pc, 'eta', 250.0).successful
         assert node.applied[-2:] == [{'kv': 400.0}, {'eta': 250.0}]
     finally:
-        executor.remove_node(node)
-        node.destroy_node()
+        retire_node(executor, node)
 
 
 def _pick(predicate, what):
@@ -211,8 +212,7 @@ def test_read_only_parameter_is_refused(graph):
         assert not r.successful and param.name in r.reason and 'read-only' in r.reason
         assert node.applied == []
     finally:
-        executor.remove_node(node)
-        node.destroy_node()
+        retire_node(executor, node)
 
 
 @pytest.mark.ros
@@ -232,8 +232,7 @@ def test_open_bound_and_wrong_type_are_refused(graph):
         assert not r.successful
         assert node.params[param.name] == param.default and node.applied == []
     finally:
-        executor.remove_node(node)
-        node.destroy_node()
+        retire_node(executor, node)
 
 
 @pytest.mark.ros
@@ -258,8 +257,7 @@ def test_integral_double_for_an_integer_parameter(graph, tmp_path):
             r = set_remote(executor, pc, param.name, 2.5)
             assert not r.successful
     finally:
-        executor.remove_node(node)
-        node.destroy_node()
+        retire_node(executor, node)
 
 
 @pytest.mark.ros
@@ -296,8 +294,7 @@ def test_dump_round_trip_through_a_params_file(graph, tmp_path):
         dump = dump_remote(executor, pc, 'mrac_controller')
         expected = dict(node.params)
     finally:
-        executor.remove_node(node)
-        node.destroy_node()
+        retire_node(executor, node)
 
     params = dump['mrac_controller']['ros__parameters']
     assert 'use_sim_time' in params and params['kp'] == 4500.0

@@ -109,6 +109,20 @@ def spin_until(executor, done, timeout, what='condition'):
         executor.spin_once(timeout_sec=0.02)
 
 
+def retire_node(executor, node):
+    """Take ``node`` out of a running executor and destroy it.
+
+    rclpy's EventsExecutor runs a timer event queued before ``remove_node`` even after
+    it (its timers thread posts events to the queue; seen on a loaded machine: a
+    destroyed node's watchdog timer fired and raised InvalidHandle in the next
+    spin). So the queue is drained while the node's entities are still valid."""
+    executor.remove_node(node)
+    end = time.monotonic() + 0.05
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.01)
+    node.destroy_node()
+
+
 def offline(files, duration):
     params = core_params.load_params(files)
     return runner.run(params, duration=duration)

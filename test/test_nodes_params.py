@@ -26,7 +26,8 @@ from pneumrac_ros import contract as c
 from pneumrac_ros.core import params as core_params
 from pneumrac_ros.core.mrac import MracController
 from pneumrac_ros.nodes import common
-from test_nodes_lockstep import PAPER, REPO, assert_clean_exit, spin_until, start_node, stop_nodes
+from test_nodes_lockstep import (PAPER, REPO, assert_clean_exit, retire_node, spin_until, start_node,
+                                 stop_nodes)
 
 TIMEOUT_S = 20.0
 
@@ -153,8 +154,7 @@ def test_mrac_gains_set_live_act_on_the_next_step(graph, tmp_path):
         assert after == [0.0, 0.0, 0.0]
     finally:
         assert_clean_exit(stop_nodes([proc]))
-        executor.remove_node(driver)
-        driver.destroy_node()
+        retire_node(executor, driver)
 
 
 def _classes():
@@ -211,8 +211,7 @@ def test_other_nodes_refuse_invalid_and_read_only_changes(graph):
         assert nodes[0].params['mode'] == 'lockstep'
     finally:
         for node in nodes + [client_node]:
-            executor.remove_node(node)
-            node.destroy_node()
+            retire_node(executor, node)
 
 
 @pytest.mark.ros
@@ -231,8 +230,7 @@ def test_every_params_file_loads_into_the_nodes_as_offline(graph):
             try:
                 assert node.params == expected[name], f'{name} from {files}'
             finally:
-                executor.remove_node(node)
-                node.destroy_node()
+                retire_node(executor, node)
 
 
 @pytest.mark.ros
@@ -256,14 +254,11 @@ def test_param_dump_of_each_node_is_a_file_it_accepts_back(graph, tmp_path):
                                                for n, v in zip(names, got)}}}
             path = tmp_path / f'{name}.yaml'
             path.write_text(yaml.safe_dump(dump), encoding='utf-8')
-            executor.remove_node(node)
-            node.destroy_node()
+            retire_node(executor, node)
             again = _in_process(context, executor, cls, (path,))
             try:
                 assert again.params == values, name
             finally:
-                executor.remove_node(again)
-                again.destroy_node()
+                retire_node(executor, again)
     finally:
-        executor.remove_node(client_node)
-        client_node.destroy_node()
+        retire_node(executor, client_node)
