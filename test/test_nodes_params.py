@@ -14,6 +14,7 @@
 import copy
 import glob
 import os
+import time
 
 import pytest
 from rclpy.node import Node
@@ -30,6 +31,7 @@ from test_nodes_lockstep import (PAPER, REPO, assert_clean_exit, retire_node, sp
                                  stop_nodes)
 
 TIMEOUT_S = 20.0
+REOFFER_S = 0.25         # the driver re-offers a step it got no answer for (as the plant does)
 
 
 class Driver(Node):
@@ -52,12 +54,22 @@ class Driver(Node):
                                  common.STATE_QOS)
 
     def step(self, executor, t, x, xdot, r):
+        """One step through the node in its own process. Like the lockstep plant, the driver
+        re-offers the step while it waits (the node answers a repeated stamp from its cache,
+        so this changes nothing): the first sample can be published before the node's
+        writer has matched the driver's reader (matching is per side, and a loaded machine
+        can take a moment), and a volatile writer does not resend it then."""
         self.msg_state.data = [t, x, xdot, 0.0, 3.0e5, 3.0e5]
         self.msg_ref.data = [t, r] + [0.0] * (len(c.FIELDS[c.REFERENCE]) - 2)
-        self.pub_ref.publish(self.msg_ref)
-        self.pub_state.publish(self.msg_state)
-        spin_until(executor, lambda: t in self.cmds and t in self.mstates, TIMEOUT_S,
-                   f'the MRAC output of t = {t}')
+        end = time.monotonic() + TIMEOUT_S
+        while not (t in self.cmds and t in self.mstates):
+            assert time.monotonic() < end, f'timed out after {TIMEOUT_S:g} s waiting for the MRAC ' \
+                                           f'output of t = {t}'
+            self.pub_ref.publish(self.msg_ref)
+            self.pub_state.publish(self.msg_state)
+            resend = time.monotonic() + REOFFER_S
+            while time.monotonic() < resend and not (t in self.cmds and t in self.mstates):
+                executor.spin_once(timeout_sec=0.02)
         return self.cmds[t], self.mstates[t]
 
 
