@@ -1,6 +1,11 @@
-# hardware_bridge: the real axis through a UDP I/O device (docs/protocol.md).
-# Use it in place of plant_sim; the controllers keep config/paper.yaml and a scenario:
-#   hardware_bridge --ros-args --params-file config/hardware.yaml
+# The loop on a real axis: hardware_bridge (the axis through a UDP I/O device,
+# docs/protocol.md) in place of plant_sim, and the controllers with config/paper.yaml, a
+# scenario, and this file last (it sets realtime timing and kv below):
+#   hardware_bridge     --ros-args --params-file config/hardware.yaml
+#   force_controller    --ros-args --params-file config/paper.yaml --params-file config/scenarios/step_60mm.yaml --params-file config/hardware.yaml
+#   mrac_controller     (the same three files)
+#   reference_generator (the same three files)
+# or `ros2 launch pneumrac_ros hardware.launch.py scenario:=step_60mm`.
 # Every value's source is in its parameter description (`ros2 param describe
 # /hardware_bridge <name>`) and in pneumrac_ros/core/params.py. Floats are written as floats.
 hardware_bridge:
@@ -36,13 +41,19 @@ hardware_bridge:
     velocity_filter_hz: 33.0
     acceleration_filter_hz: 30.0
     gap_fill_max: 50
-# The controllers on a real (or emulated) axis. Between a sample and its valve command a
-# loop of separate processes over UDP has 1-2 ms of latency, and with Table 3's kv = 200
-# the loop keeps its accuracy only below about 0.3 ms (it limit-cycles at a few mm);
-# kv = 100 (error dynamics wn = 63 rad/s, zeta = 0.79) keeps < 0.05 mm up to about 2 ms.
-# Give this file to mrac_controller too, after the scenario:
-#   mrac_controller --ros-args --params-file config/paper.yaml \
-#     --params-file config/scenarios/step_60mm.yaml --params-file config/hardware.yaml
+# The controllers on a real (or emulated) axis. The device keeps its own clock, so the
+# controllers run in realtime timing: each computes at once on every state with its
+# latest input, so a sample reaches the valve in one hop (lockstep timing would chain
+# reference -> MRAC -> force controller for every sample). Measured with the emulator
+# (test/test_hw_bridge.py, step_60mm): sample -> valve command 0.7 ms on average under
+# SCHED_RR, 0.9 ms without (lockstep timing: 1.0-1.3 ms and 2-3.4 ms).
+/**:
+  ros__parameters:
+    mode: realtime
+# Even so a loop of separate processes has about 1 ms from sample to valve command, and
+# with Table 3's kv = 200 the loop keeps its accuracy only below about 0.3 ms (it
+# limit-cycles at a few mm); kv = 100 (error dynamics wn = 63 rad/s, zeta = 0.79) keeps
+# < 0.05 mm up to about 2 ms (benchmarks/command_gaps.py --delay-ms 2).
 mrac_controller:
   ros__parameters:
     kv: 100.0

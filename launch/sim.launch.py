@@ -18,9 +18,14 @@ Launch arguments:
   too, so the bag starts at step 0;
 - ``use_sim_time``: the controllers and the reference generator follow ``/clock``
   (published by plant_sim in lockstep mode; default false: the loop itself runs on
-  the sample time carried in every message).
+  the sample time carried in every message);
+- ``plant``: ``plant_sim`` (default) or ``hardware_bridge``: the real axis through its
+  I/O device, with ``hardware_file`` (default config/hardware.yaml) given to the bridge
+  and, last, to the three controllers (realtime timing, kv = 100).
+  ``hardware.launch.py`` is this file with ``plant:=hardware_bridge``.
 
-The run ends when plant_sim exits; the others are then shut down.
+The run ends when the plant (plant_sim at the end of the scenario, or the bridge)
+exits, or on Ctrl-C; the others are then shut down.
 """
 
 import os
@@ -36,6 +41,7 @@ from launch_ros.substitutions import FindPackageShare
 
 PACKAGE = 'pneumrac_ros'
 NODES = ('plant_sim', 'force_controller', 'mrac_controller', 'reference_generator')
+PLANTS = ('plant_sim', 'hardware_bridge')
 
 
 def _params_files(context):
@@ -52,6 +58,15 @@ def _params_files(context):
         if not os.path.isfile(f):
             raise RuntimeError(f'sim.launch.py: no such params file: {f}')
     return files
+
+
+def _hardware_file(context):
+    share = FindPackageShare(PACKAGE).perform(context)
+    path = (LaunchConfiguration('hardware_file').perform(context)
+            or os.path.join(share, 'config', 'hardware.yaml'))
+    if not os.path.isfile(path):
+        raise RuntimeError(f'sim.launch.py: no such params file: {path}')
+    return path
 
 
 def _sections(files, name):
@@ -71,13 +86,21 @@ def _nodes(context):
     files = _params_files(context)
     namespace = LaunchConfiguration('namespace').perform(context)
     sim_time = LaunchConfiguration('use_sim_time').perform(context).lower() in ('true', '1', 'yes')
+    plant = LaunchConfiguration('plant').perform(context)
+    if plant not in PLANTS:
+        raise RuntimeError(f"sim.launch.py: plant must be one of {', '.join(PLANTS)}, got '{plant}'")
     actions = []
     record = LaunchConfiguration('record').perform(context).lower() in ('true', '1', 'yes')
-    for name in NODES:
-        parameters = _sections(files, name) if namespace else list(files)
+    for name in (plant,) + NODES[1:]:
+        if plant == 'hardware_bridge':
+            # the bridge takes its own file; the controllers take it last (realtime, kv)
+            node_files = [_hardware_file(context)] if name == plant else files + [_hardware_file(context)]
+        else:
+            node_files = files
+        parameters = _sections(node_files, name) if namespace else list(node_files)
         if name == 'plant_sim' and record:
             parameters.append({'state_subscribers': 4})
-        if name != 'plant_sim':        # the plant publishes /clock; it does not follow it
+        if name != plant:              # the plant publishes /clock; it does not follow it
             parameters.append({'use_sim_time': sim_time})
         actions.append(Node(package=PACKAGE, executable=name, name=name, namespace=namespace,
                             parameters=parameters, output='screen', emulate_tty=True))
@@ -91,7 +114,7 @@ def _nodes(context):
     plant = actions[0]
     actions.append(RegisterEventHandler(OnProcessExit(
         target_action=plant,
-        on_exit=[EmitEvent(event=Shutdown(reason='plant_sim exited: the run is over'))])))
+        on_exit=[EmitEvent(event=Shutdown(reason=f'{plant} exited: the run is over'))])))
     return actions
 
 
@@ -110,5 +133,12 @@ def generate_launch_description():
                               description='Bag folder of the recorder (default: a timestamped name)'),
         DeclareLaunchArgument('use_sim_time', default_value='false',
                               description='Controllers and reference generator follow /clock'),
+        DeclareLaunchArgument('plant', default_value='plant_sim',
+                              description='plant_sim (simulated axis) or hardware_bridge (the real '
+                                          'axis over UDP)'),
+        DeclareLaunchArgument('hardware_file', default_value='',
+                              description='With plant:=hardware_bridge: the bridge\'s params file, '
+                                          'also given last to the controllers (default: '
+                                          'config/hardware.yaml)'),
         OpaqueFunction(function=_nodes),
     ])

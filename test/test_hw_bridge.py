@@ -22,11 +22,12 @@
   path; SIGKILL -> SAFE from the monitor, which then ends.
 
 The loop's processes run under SCHED_RR where permitted (see ``RT``); the
-controllers take config/hardware.yaml's kv = 100 (see ``MRAC_ARGS``).
+controllers take config/hardware.yaml (realtime timing, kv = 100; see
+``CONTROLLER_ARGS``).
 
 Each test isolates itself with a ROS_DOMAIN_ID in 150..199 on which no other node
 is seen, and free UDP ports on 127.0.0.1. The realtime loop has a delay margin of
-about 2 ms (see ``MRAC_ARGS``): a check that depends on it and fails while other
+about 2 ms (see ``CONTROLLER_ARGS``): a check that depends on it and fails while other
 work used more than ``BUSY_LIMIT`` of the CPUs (measured from /proc, this test's
 own processes excluded) is reported as skipped with its numbers; on a quiet machine
 it must pass.
@@ -156,7 +157,7 @@ class Contention:
         return max(other, 0) / span
 
 
-#: The realtime loop has a delay margin of about 2 ms (MRAC_ARGS); on a machine that
+#: The realtime loop has a delay margin of about 2 ms (CONTROLLER_ARGS); on a machine that
 #: other work keeps busy, the scheduler alone exceeds it. When other work used more than
 #: this share of the CPUs while the loop ran, a realtime check that fails is reported as
 #: skipped, with its numbers, rather than failed; on a quiet machine (CI runs the tests
@@ -184,10 +185,11 @@ def _rt_permitted():
 
 #: The loop's processes (emulator, bridge, controllers) run under SCHED_RR where the
 #: system permits it (design.md 3: real-time priority for a realtime loop). Measured on
-#: this 2-core machine: the loop's own processes take 1.1-1.3 cores, and under normal
-#: scheduling the sample -> valve command latency is 1.5 ms on average with spikes of
-#: 5-10 ms, which tips the loop (delay margin about 2 ms, MRAC_ARGS) into a limit cycle;
-#: under SCHED_RR it is 1.0-1.1 ms and the steps settle to 0.01-0.03 mm. Round-robin, one
+#: this 2-core machine, with the controllers in realtime timing: under normal scheduling
+#: the sample -> valve command latency is 0.8-1.1 ms on average with spikes of 5-10 ms,
+#: which can tip the loop (delay margin about 2 ms, CONTROLLER_ARGS) into a limit cycle
+#: (1 of 4 runs); under SCHED_RR it is about 0.7 ms and the steps settle to 0.01-0.04 mm
+#: (lockstep timing of the controllers: 2-3.4 ms and 1.0-1.3 ms). Round-robin, one
 #: priority, no CPU pinning: equal-priority processes get time slices (no starvation if
 #: one spins), and the kernel's RT throttling keeps 5 % of each CPU for everything else.
 #: The test's probe stays at normal priority.
@@ -275,21 +277,22 @@ def _bridge_args(ports, sensor_timeout_s=SENSOR_TIMEOUT_S, command_timeout_s=COM
             '-p', f'command_timeout_s:={command_timeout_s}']
 
 
-CONTROLLER_ARGS = ['--params-file', PAPER, '--params-file', STEP]
-# The loop's delay margin: with Table 3's kv = 200 the loop tolerates about 0.3 ms of
-# delay between a sample and its valve command (offline runs with a delayed command:
-# 0.5 ms limit-cycles at 4 mm), and a realtime loop of four Python processes has 1-2 ms.
-# config/hardware.yaml sets kv = 100 for mrac_controller (error dynamics wn = 63 rad/s,
-# zeta = 0.79: < 0.05 mm with up to 2 ms of delay). A file, not `-p kv:=...`: a
-# node's own section in a params file wins over a `-p` override.
-MRAC_ARGS = CONTROLLER_ARGS + ['--params-file', HARDWARE]
+# The controllers as config/hardware.yaml says to run them on an axis: paper.yaml, the
+# scenario, then hardware.yaml, which sets realtime timing (each controller computes at
+# once on every state: one hop from sample to valve command) and kv = 100 for
+# mrac_controller. The loop's delay margin: with Table 3's kv = 200 the loop tolerates
+# about 0.3 ms between a sample and its valve command (offline runs with a delayed
+# command: 0.5 ms limit-cycles at 4 mm), and a loop of four Python processes has about
+# 1 ms; kv = 100 (error dynamics wn = 63 rad/s, zeta = 0.79) keeps < 0.05 mm with up to
+# 2 ms. A file, not `-p kv:=...`: a node's own section in a params file wins over `-p`.
+CONTROLLER_ARGS = ['--params-file', PAPER, '--params-file', STEP, '--params-file', HARDWARE]
 
 
 def _start_loop(procs, ports):
     """The bridge and the three controllers (the emulator comes when they are connected)."""
     procs.node('bridge', 'hardware_bridge', *_bridge_args(ports), rt=True)
     procs.node('force_controller', 'force_controller', *CONTROLLER_ARGS, rt=True)
-    procs.node('mrac_controller', 'mrac_controller', *MRAC_ARGS, rt=True)
+    procs.node('mrac_controller', 'mrac_controller', *CONTROLLER_ARGS, rt=True)
     procs.node('reference_generator', 'reference_generator', *CONTROLLER_ARGS, rt=True)
 
 

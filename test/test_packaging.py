@@ -160,23 +160,37 @@ def test_launch_file_starts_the_loop_and_declares_its_arguments():
     assert set(nodes) | {'bag_recorder'} <= set(_setup_py_console_scripts())
     declared = {n.args[0].value for n in ast.walk(tree) if isinstance(n, ast.Call)
                 and getattr(n.func, 'id', None) == 'DeclareLaunchArgument'}
-    assert declared == {'params_file', 'scenario', 'namespace', 'record', 'bag', 'use_sim_time'}
+    assert declared == {'params_file', 'scenario', 'namespace', 'record', 'bag', 'use_sim_time',
+                        'plant', 'hardware_file'}
+    assert ast.literal_eval(assigns['PLANTS']) == ('plant_sim', 'hardware_bridge')
+    assert 'hardware_bridge' in _setup_py_console_scripts()
     used = {n.args[0].value for n in ast.walk(tree) if isinstance(n, ast.Call)
             and getattr(n.func, 'id', None) == 'LaunchConfiguration'}
     assert used == declared, 'every declared argument is used, and only those'
 
 
-@pytest.mark.parametrize('scenario', ['step_60mm', 'step_60mm_payload', 'force_1hz'])
-def test_launch_file_namespaced_parameters_equal_the_params_files(scenario):
+@pytest.mark.parametrize('scenario,plant', [('step_60mm', 'plant_sim'),
+                                            ('step_60mm_payload', 'plant_sim'),
+                                            ('force_1hz', 'plant_sim'),
+                                            ('step_60mm', 'hardware_bridge')])
+def test_launch_file_namespaced_parameters_equal_the_params_files(scenario, plant):
     """With a namespace the launch file hands each node its sections as values: the same
-    parameters the node gets from the files without one."""
+    parameters the node gets from the files without one (for the hardware loop: the bridge
+    its file, the controllers theirs and then the bridge's, as the launch file does)."""
     from pneumrac_ros.core import params as P
     sections = _launch_function('_sections')
     files = [os.path.join(REPO, 'config', 'paper.yaml'), P.scenario_path(scenario)]
+    hardware = os.path.join(REPO, 'config', 'hardware.yaml')
+    if plant == 'hardware_bridge':
+        files = files + [hardware]
     expected = P.load_params(files)
-    for node in ('plant_sim', 'force_controller', 'mrac_controller', 'reference_generator'):
+    if plant == 'hardware_bridge':
+        assert expected['mrac_controller']['kv'] == 100.0
+        assert expected['force_controller']['mode'] == expected['mrac_controller']['mode'] == 'realtime'
+    for node in (plant, 'force_controller', 'mrac_controller', 'reference_generator'):
+        node_files = [hardware] if node == 'hardware_bridge' else files
         merged = {}
-        for values in sections(files, node):
+        for values in sections(node_files, node):
             merged.update(values)
         schema = P.SCHEMA[node]
         given = {k: v for k, v in merged.items() if k in schema}   # rclpy ignores the rest
@@ -185,9 +199,22 @@ def test_launch_file_namespaced_parameters_equal_the_params_files(scenario):
             assert schema[name].coerce(value, node) == expected[node][name], (node, name)
         # and nothing a file sets for the node, by name or by /**, is lost
         own = {}
-        for f in files:
+        for f in node_files:
             doc = P.read_params_file(f)
             own.update({k: v for k, v in doc.get('**', {}).items() if k in schema})
             own.update(doc.get(node, {}))
         assert 'mode' not in schema or 'mode' in own, 'paper.yaml sets mode under /**'
         assert set(own) <= set(given), set(own) - set(given)
+
+
+def test_hardware_launch_file_is_the_sim_launch_file_with_the_bridge():
+    tree = ast.parse(open(os.path.join(REPO, 'launch', 'hardware.launch.py'), encoding='utf-8').read())
+    assigns = {n.targets[0].id: n.value for n in tree.body
+               if isinstance(n, ast.Assign) and isinstance(n.targets[0], ast.Name)}
+    handed_on = {name for name, _, _ in ast.literal_eval(assigns['ARGUMENTS'])}
+    sim_declared = {n.args[0].value for n in ast.walk(_launch_tree()) if isinstance(n, ast.Call)
+                    and getattr(n.func, 'id', None) == 'DeclareLaunchArgument'}
+    assert handed_on <= sim_declared and 'hardware_file' in handed_on
+    source = ast.unparse(tree)
+    assert "handed_on['plant'] = 'hardware_bridge'" in source
+    assert "'sim.launch.py'" in source

@@ -61,12 +61,14 @@ change of state. ``~/diagnostics`` (Float64MultiArray, latched, fields
 loop latency: the wall time from a sensor frame's arrival to the valve command
 stamped with its t (mean and max over each 0.5 s). Mind it: with Table 3's
 kv = 200 the loop keeps its accuracy only below about 0.3 ms of delay between a
-sample and its command; a loop of separate processes has 1-2 ms, for which
-kv = 100 works (config/hardware.yaml's ``mrac_controller`` section). For fewer
-scheduling gaps (design.md 3) run the loop's processes with real-time priority
-where the system permits it (``chrt -r 20 hardware_bridge ...``, ``ros2 run
---prefix 'chrt -r 20' ...``; the monitor inherits it): on a 2-core machine that
-took the loop's latency from 1.5 ms with spikes of 5-10 ms to 1.0-1.1 ms.
+sample and its command; a loop of separate processes has about 1 ms, for which
+kv = 100 works, with the controllers in realtime timing (one hop from sample to
+command; both set by config/hardware.yaml, which the controllers take last). For
+fewer scheduling gaps (design.md 3) run the loop's processes with real-time
+priority where the system permits it (``chrt -r 20 hardware_bridge ...``,
+``ros2 run --prefix 'chrt -r 20' ...``; the monitor inherits it): on a 2-core
+machine that took the loop's latency from 0.8-2.8 ms with spikes of 5-10 ms to
+0.6-0.8 ms.
 
 Shutdown: the safety thread commands the safe state in its ``finally`` (three
 SAFE frames), run from the node's shutdown path (the ``on_shutdown`` hook that
