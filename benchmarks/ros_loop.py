@@ -180,7 +180,7 @@ def main(argv=None):
         pneumrac = node_command('pneumrac')
         if pneumrac[0] == sys.executable:
             pneumrac = [sys.executable, '-m', 'pneumrac_ros.cli']
-        cmd = pneumrac + ['bringup', '--params', files[0], '--scenario', 'step_60mm',
+        cmd = pneumrac + ['bringup', '--no-bag', '--params', files[0], '--scenario', 'step_60mm',
                           '--duration', str(args.lockstep_duration)]
         lockstep(args.domain, env, [('bringup', cmd)], args.lockstep_duration, 'lockstep, 1 process')
     if 'realtime' in args.only:

@@ -9,6 +9,8 @@ Launch arguments:
 - ``params_file``: the base ROS 2 params file (default: the package's config/paper.yaml);
 - ``scenario``: a scenario name from config/scenarios/ (``step_60mm``, ``sine_1hz``, ...)
   or a path to a params file, overlaid on ``params_file`` (default: none);
+- (a force scenario, ``reference_generator.target: force``, has no position loop: the
+  MRAC is not started and the recorder leaves out its topics and the reference);
 - ``namespace``: a namespace for all four nodes (the topics are relative, so they
   move with it; default: none). The params files are keyed by plain node names,
   which rcl would not match to a namespaced node, so with a namespace each node's
@@ -82,6 +84,20 @@ def _sections(files, name):
     return out
 
 
+def _force_target(files):
+    """The scenario tracks a force (rod clamped): no position loop, so no MRAC."""
+    target = 'position'
+    for values in _sections(files, 'reference_generator'):
+        target = values.get('target', target)
+    return target == 'force'
+
+
+#: What the recorder records when the scenario has no position loop (bag_recorder's
+#: default, the whole contract, less what no node publishes then).
+FORCE_TOPICS = ('pneumrac/state', 'pneumrac/force_cmd', 'pneumrac/valve_cmd',
+                'pneumrac/force/state', 'pneumrac/plant/truth', '/parameter_events')
+
+
 def _nodes(context):
     files = _params_files(context)
     namespace = LaunchConfiguration('namespace').perform(context)
@@ -91,7 +107,9 @@ def _nodes(context):
         raise RuntimeError(f"sim.launch.py: plant must be one of {', '.join(PLANTS)}, got '{plant}'")
     actions = []
     record = LaunchConfiguration('record').perform(context).lower() in ('true', '1', 'yes')
-    for name in (plant,) + NODES[1:]:
+    force = _force_target(files)
+    names = [n for n in (plant,) + NODES[1:] if not (force and n == 'mrac_controller')]
+    for name in names:
         if plant == 'hardware_bridge':
             # the bridge takes its own file; the controllers take it last (realtime, kv)
             node_files = [_hardware_file(context)] if name == plant else files + [_hardware_file(context)]
@@ -108,8 +126,11 @@ def _nodes(context):
         # The recorder is one more state subscriber the lockstep plant waits for, so the
         # bag holds the run from step 0; SIGINT at the end (Shutdown below) closes it.
         bag = LaunchConfiguration('bag').perform(context)
+        recorder = {'path': bag} if bag else {}
+        if force:
+            recorder['topics'] = ','.join(FORCE_TOPICS)
         actions.append(Node(package=PACKAGE, executable='bag_recorder', name='bag_recorder',
-                            namespace=namespace, parameters=[{'path': bag}] if bag else [],
+                            namespace=namespace, parameters=[recorder],
                             output='screen', emulate_tty=True))
     plant = actions[0]
     actions.append(RegisterEventHandler(OnProcessExit(

@@ -429,6 +429,21 @@ def _wanted(topics, path):
     return list(dict.fromkeys(topics))
 
 
+def first_row_per_t(arrays):
+    """``{topic: rows}`` with each repeated sample time (element 0) kept once, its first
+    row, in the original order. A lockstep plant re-offers a state while it waits for
+    its valve command and the controllers answer the repeat from their cache, so a
+    recording can hold a step twice; the loop computed it once."""
+    out = {}
+    for topic, a in arrays.items():
+        a = np.asarray(a, dtype=float)
+        if a.ndim == 2 and len(a):
+            _, first = np.unique(a[:, 0], return_index=True)
+            a = a[np.sort(first)]
+        out[topic] = a
+    return out
+
+
 def read_bag(path, topics=None):
     """Read the contract topics of the rosbag2 bag at ``path`` into a :class:`BagData`.
 

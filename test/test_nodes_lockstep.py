@@ -287,13 +287,17 @@ def test_bringup_one_process_equals_the_offline_run(ros_domain, tmp_path, capfd,
     code = bringup.main(['--params', PAPER, '--scenario', scenario, '--duration', str(duration),
                          '--bag', str(bag)])
     assert code == 0
-    arrays = bags.read_bag(str(bag)).arrays
+    data = bags.read_bag(str(bag))
+    arrays = bags.first_row_per_t(data.arrays)      # a re-offered step is in the bag twice
     ref = offline([PAPER, core_params.scenario_path(scenario)], duration)
     assert sorted(arrays) == sorted(ref)
     for topic in ref:
         np.testing.assert_array_equal(arrays[topic], ref[topic], err_msg=topic)
+    assert (bag / 'metadata.yaml').is_file()
     err = capfd.readouterr().err
     assert 'bag written' in err and 'run over' in err
+    # the bag is bag_recorder's, which also listens to /parameter_events (no change here)
+    assert '[bag_recorder]: closed' in err and '"/parameter_events": 0' in err
 
 
 @pytest.mark.ros
@@ -311,7 +315,7 @@ def test_bringup_realtime_mode_runs_on_the_wall_clock(ros_domain, tmp_path, capf
     wall = time.monotonic() - t0
     assert code == 0
     assert wall >= 1.0
-    arrays = bags.read_bag(str(bag)).arrays
+    arrays = bags.first_row_per_t(bags.read_bag(str(bag)).arrays)
     t_state = arrays[c.STATE][:, 0]
     assert len(t_state) == 1001 and t_state[-1] == pytest.approx(1.0)
     answered = np.isin(t_state, arrays[c.VALVE_CMD][:, 0]).mean()

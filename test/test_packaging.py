@@ -218,3 +218,21 @@ def test_hardware_launch_file_is_the_sim_launch_file_with_the_bridge():
     source = ast.unparse(tree)
     assert "handed_on['plant'] = 'hardware_bridge'" in source
     assert "'sim.launch.py'" in source
+
+
+def test_launch_file_leaves_the_mrac_out_of_a_force_scenario():
+    from pneumrac_ros import contract as c
+    from pneumrac_ros.core import params as P
+    sections = _launch_function('_sections')
+    namespace = {'os': os, '_sections': sections}
+    fn = [n for n in _launch_tree().body if isinstance(n, ast.FunctionDef) and n.name == '_force_target']
+    exec(compile(ast.Module(body=fn, type_ignores=[]), LAUNCH, 'exec'), namespace)
+    paper = os.path.join(REPO, 'config', 'paper.yaml')
+    for scenario in ('force_1hz', 'force_20hz', 'step_60mm', 'sine_1hz'):
+        files = [paper, P.scenario_path(scenario)]
+        expected = P.load_params(files)['reference_generator']['target'] == 'force'
+        assert namespace['_force_target'](files) == expected == scenario.startswith('force')
+    assigns = {n.targets[0].id: n.value for n in _launch_tree().body
+               if isinstance(n, ast.Assign) and isinstance(n.targets[0], ast.Name)}
+    recorded = {('/' + t).replace('//', '/') for t in ast.literal_eval(assigns['FORCE_TOPICS'])}
+    assert recorded == (set(c.TOPICS) - {c.REFERENCE, c.MRAC_STATE}) | {'/parameter_events'}

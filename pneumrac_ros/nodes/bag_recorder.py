@@ -59,9 +59,11 @@ the periodic flush.
 import datetime
 import importlib
 import json
+import math
 import os
 import shutil
 import sqlite3
+import struct
 import sys
 import time
 from pathlib import Path
@@ -381,6 +383,7 @@ class BagRecorder(Node):
         bag.open()
         self.bag = bag
         self.received = {}
+        self.last_t = {}
         self.write_errors = 0
         self.closed = False
         self.subs = {}               # bag topic -> subscription
@@ -456,16 +459,27 @@ class BagRecorder(Node):
         received = self.received
         clock = self._clock
         bag = self.bag
+        # element 0 (the sample time) of a contract message is the first of the n doubles
+        # that end its CDR bytes: kept per topic for latest() (the bring-up ends on it)
+        n = len(c.FIELDS.get(topic, ()))
+        last_t = self.last_t
+        unpack = struct.Struct('<d').unpack_from
 
         def on_message(data):
             if not bag.is_open:
                 return                  # closed (in process, the node may still be spun)
             received[topic] += 1
+            if n and len(data) >= 8 * n:
+                last_t[topic] = unpack(data, len(data) - 8 * n)[0]
             try:
                 bag.write(topic, data, clock.now().nanoseconds)
             except (BagError, OSError, sqlite3.Error) as exc:
                 self._write_failed(topic, exc)
         return on_message
+
+    def latest(self, topic):
+        """Sample time of the last message of contract ``topic`` received (-inf: none yet)."""
+        return self.last_t.get(topic, -math.inf)
 
     def _write_failed(self, topic, exc):
         self.write_errors += 1

@@ -1,6 +1,7 @@
 """``pneumrac bringup``: the whole loop in one process, on one EventsExecutor.
 
-    pneumrac bringup --params FILE [--scenario NAME] [--duration S] [--bag DIR] [--ros-args ...]
+    pneumrac bringup --params FILE [--scenario NAME] [--duration S] [--bag DIR | --no-bag]
+                     [--ros-args ...]
 
 Starts plant_sim, force_controller, mrac_controller (not for a force-target
 scenario, which has no position loop) and reference_generator in one process,
@@ -15,13 +16,17 @@ overrides reference_generator.duration.
 The run ends when the sample time reaches the duration (the plant stops
 stepping); the command then exits 0. A duration of 0 runs until Ctrl-C (or
 SIGTERM), which also exits 0. The spinning, signals and shutdown are
-``common.run``'s, as for every node executable. ``--bag DIR`` records every
-contract topic in-process (``Collector``) and writes them with
-``pneumrac_ros.bags.write_arrays`` at the end (also after Ctrl-C). Exit codes: 0
-done, 1 a node could not start or the bag could not be written, 2 bad arguments
-or params files.
+``common.run``'s, as for every node executable.
 
-``Collector`` is also what the tests use to gather topics.
+Recording is on by default, as in the launch file: a ``bag_recorder`` node in the
+same executor records every contract topic of the run and ``/parameter_events``
+to ``--bag DIR`` (default: ``pneumrac_YYYY_MM_DD-HH_MM_SS`` in the working
+directory), flushing every ``flush_period_s`` and closing the bag on the way out
+(after Ctrl-C too); the plant waits for it, so the bag starts at step 0.
+``--no-bag`` records nothing. Exit codes: 0 done, 1 a node (or the recorder)
+could not start, 2 bad arguments or params files.
+
+``Collector`` gathers topics in memory, for the tests and ``processes``.
 """
 
 import argparse
@@ -87,16 +92,9 @@ class Collector(Node):
         return self.last_t.get(topic, -math.inf)
 
     def arrays(self, dedupe=True):
-        out = {}
-        for topic, rows in self.rows.items():
-            if not rows:
-                continue
-            a = np.array(rows, dtype=float)
-            if dedupe:
-                _, first = np.unique(a[:, 0], return_index=True)
-                a = a[np.sort(first)]
-            out[topic] = a
-        return out
+        from ..bags import first_row_per_t
+        out = {topic: np.array(rows, dtype=float) for topic, rows in self.rows.items() if rows}
+        return first_row_per_t(out) if dedupe else out
 
 
 def _parser():
@@ -112,23 +110,29 @@ def _parser():
     p.add_argument('--duration', metavar='S', type=float,
                    help='length of the run in sample time, s (default: reference_generator.duration; '
                         '0 = until Ctrl-C)')
-    p.add_argument('--bag', metavar='DIR', help='record every topic to a new rosbag2 bag at DIR')
+    bag = p.add_mutually_exclusive_group()
+    bag.add_argument('--bag', metavar='DIR',
+                     help='record the run to a new rosbag2 bag at DIR (default: '
+                          'pneumrac_YYYY_MM_DD-HH_MM_SS in the working directory)')
+    bag.add_argument('--no-bag', action='store_true', help='do not record')
     return p
 
 
-def _write_bag(path, arrays, log):
-    try:
-        from .. import bags
-    except ImportError:
-        log(f'pneumrac bringup: bag writing is not available (pneumrac_ros.bags); {path} not written')
-        return False
-    bags.write_arrays(path, arrays)
-    log(f'pneumrac bringup: bag written to {path}')
-    return True
+def loop_topics(params):
+    """The contract topics a run of ``params`` publishes (a force-target scenario has no
+    reference and no MRAC)."""
+    force_target = params['reference_generator']['target'] == 'force'
+    return [t for t in c.TOPICS if not (force_target and t in (c.REFERENCE, c.MRAC_STATE))
+            and not (t == c.PLANT_TRUTH and not params['plant_sim']['publish_truth'])]
 
 
-def build_nodes(context, params, duration, collect=False, node_kwargs=None):
-    """The loop's nodes in ``context``: (plant, [all nodes], collector or None)."""
+def build_nodes(context, params, duration, bag=None, node_kwargs=None):
+    """The loop's nodes in ``context``: (plant, [all nodes], recorder or None).
+
+    With ``bag``, a ``bag_recorder`` node writing the run to that new bag, which the
+    plant waits for as one more state subscriber.
+    """
+    from .bag_recorder import PARAMETER_EVENTS, make_recorder
     from .force_controller import ForceControllerNode
     from .mrac_controller import MracControllerNode
     from .plant_sim import PlantSim
@@ -142,20 +146,19 @@ def build_nodes(context, params, duration, collect=False, node_kwargs=None):
     if not force_target:
         nodes.append(MracControllerNode(**kw))
     nodes.append(ReferenceGeneratorNode(parameter_overrides=ref_overrides, **kw))
-    collector = None
-    if collect:
-        topics = [t for t in c.TOPICS
-                  if not (force_target and t in (c.REFERENCE, c.MRAC_STATE))]
-        collector = Collector(topics, **kw)
-        nodes.append(collector)
+    recorder = None
+    if bag is not None:
+        recorder = make_recorder(context, bag, topics=[c.relative(t) for t in loop_topics(params)]
+                                 + [PARAMETER_EVENTS], **(node_kwargs or {}))
+        nodes.append(recorder)
     plant = nodes[0]
     plant.duration = float(duration)
     for node in nodes[1:]:
         if hasattr(node, 'realtime'):    # the controllers follow the plant's timing mode
             node.realtime = not plant.lockstep
     # every subscriber of the state is in this process: wait for exactly those
-    plant.required_state_subscribers = (2 if force_target else 3) + (1 if collect else 0)
-    return plant, nodes, collector
+    plant.required_state_subscribers = (2 if force_target else 3) + (recorder is not None)
+    return plant, nodes, recorder
 
 
 def main(argv=None):
@@ -173,9 +176,13 @@ def main(argv=None):
     except PneumracError as exc:
         log(f'pneumrac bringup: {exc}')
         return 2
-    if args.bag and os.path.exists(args.bag):
-        log(f'pneumrac bringup: --bag {args.bag}: already exists (a bag is never overwritten)')
-        return 2
+    bag = None
+    if not args.no_bag:
+        from .bag_recorder import default_path
+        bag = args.bag or default_path()
+        if os.path.exists(bag):
+            log(f'pneumrac bringup: --bag {bag}: already exists (a bag is never overwritten)')
+            return 2
     duration = params['reference_generator']['duration'] if args.duration is None else args.duration
     if not (math.isfinite(duration) and duration >= 0.0):
         log(f'pneumrac bringup: --duration must be >= 0 s, got {duration!r}')
@@ -189,14 +196,14 @@ def main(argv=None):
     built = {}
 
     def factory():
-        plant, nodes, collector = build_nodes(None, params, duration, collect=bool(args.bag))
-        built.update(plant=plant, collector=collector)
-        plant.on_finish = lambda: _stop_when_flushed(plant, collector)
+        plant, nodes, recorder = build_nodes(None, params, duration, bag=bag)
+        built.update(plant=plant, recorder=recorder)
+        plant.on_finish = lambda: _stop_when_flushed(plant, recorder)
         return nodes
 
     # common.run: one EventsExecutor, clean Ctrl-C/SIGTERM, the nodes' on_shutdown hooks
     status = common.run(factory, ros_args + argv)
-    plant, collector = built.get('plant'), built.get('collector')
+    plant, recorder = built.get('plant'), built.get('recorder')
     if plant is None:
         return status or 1
     wall = plant.stepping_wall_s()
@@ -205,23 +212,20 @@ def main(argv=None):
     end = 'run over' if plant.finished else 'interrupted'
     log(f'pneumrac bringup: {end} at t = {plant.plant.t:.3f} s: {plant.steps} steps in {wall:.2f} s '
         f'of stepping ({plant.steps / max(wall, 1e-9):.0f} steps/s), {timing}')
-    if collector is not None:
-        try:
-            _write_bag(args.bag, collector.arrays(), log)
-        except PneumracError as exc:
-            log(f'pneumrac bringup: {exc}')
-            return 1
+    if recorder is not None:
+        log(f'pneumrac bringup: bag written to {recorder.path} '
+            f'({sum(recorder.received.values())} messages)')
     return status
 
 
-def _stop_when_flushed(plant, collector, limit_s=1.0):
-    """End common.run once the last valve command has reached the collector (or after
+def _stop_when_flushed(plant, recorder, limit_s=1.0):
+    """End common.run once the last valve command has reached the recorder (or after
     ``limit_s``): it is published in the same step that ends the run."""
     t_end = plant.plant.t
     since = time.monotonic()
 
     def check():
-        if (collector is None or collector.latest(c.VALVE_CMD) >= t_end
+        if (recorder is None or recorder.latest(c.VALVE_CMD) >= t_end
                 or time.monotonic() - since > limit_s):
             timer.cancel()
             common.request_stop()
