@@ -171,6 +171,24 @@ def test_sine_tracking_error_amplitude():
         assert any(n.startswith(key + ':') and 'no jumps' in n for n in m['missing'])
 
 
+def test_first_period_is_timed_from_the_run_not_from_a_late_reference():
+    """An observer that heard the reference only from t = 0.4 s (it matched late) must not
+    move the end of the first period: the window starts one period after the first state."""
+    f = 1.0
+    t = np.arange(0.0, 6.0, 1 / FS)
+    r = 30 * MM * np.sin(2 * np.pi * f * t)
+    x = r - 0.2 * MM * np.sin(2 * np.pi * 3 * f * t)
+    x[(t >= 1.0) & (t < 1.3)] += 1.0 * MM     # a 1 mm error just after the first period
+    arrays = {contract.REFERENCE: _topic(contract.REFERENCE, t, r=r),
+              contract.STATE: _topic(contract.STATE, t, x=x),
+              contract.MRAC_STATE: _topic(contract.MRAC_STATE, t, xm=r)}
+    full = compute_metrics(arrays)
+    late = dict(arrays)
+    late[contract.REFERENCE] = arrays[contract.REFERENCE][t >= 0.4]
+    assert compute_metrics(late)['tracking_error_max_mm'] == full['tracking_error_max_mm']
+    assert full['tracking_error_max_mm'] > 1.0
+
+
 def test_estimate_period():
     t = np.arange(0.0, 10.0, 1 / FS)
     for f in (0.5, 1.0, 3.7):

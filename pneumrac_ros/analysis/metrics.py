@@ -29,7 +29,8 @@ Definitions (every choice the paper leaves open is made here, once):
   ``|xm - x|`` from the end of the first period on. With steps the start is
   the first step instant; otherwise the period of ``r`` is estimated from its
   upward crossings of mid-range and the start is one period after the first
-  reference sample.
+  sample of the run (the earliest of the state and the reference: an observer
+  that heard the reference late does not move the window).
 - ``force_tracking_rms_n``: RMS of ``f_act - fd`` (/pneumrac/force/state) over the
   whole run except its first 0.1 s, where the force loop starts from rest
   before its first command (longer transients, steps, count: they are what the
@@ -350,7 +351,8 @@ def compute_metrics(arrays):
         if start is None:
             period = estimate_period(ref[0], ref[1])
             if period is not None:
-                start = float(ref[0][0]) + period
+                first = float(ref[0][0]) if state is None else min(float(ref[0][0]), float(state[0][0]))
+                start = first + period
         if start is None:
             note(tracking_keys, 'the reference has neither jumps nor a period '
                  '(fewer than two periods recorded?)')

@@ -8,9 +8,11 @@ in lockstep mode; a collector node in this process subscribes to every contract
 topic and the result is written as a rosbag2 bag.
 
 Start order matters only to the observer: the collector must have matched a
-node's publishers before that node's first message, so each node is started
-after the collector has heard the previous one (the loop itself cannot step
-before the last node is up). The run ends when plant_sim reaches the scenario
+node's publishers before that node's first message. So the controllers and the
+reference generator start first, each once the collector hears the previous
+one's topics, and plant_sim last, waiting for the collector as one more state
+subscriber (``state_subscribers``): the loop cannot step before that, so every
+topic is recorded from t = 0. The run ends when plant_sim reaches the scenario
 duration and exits.
 """
 
@@ -27,9 +29,10 @@ from .. import contract as c
 from ..core import params as core_params
 from ..core.errors import PneumracError
 
-ORDER = ('plant_sim', 'force_controller', 'mrac_controller', 'reference_generator')
-OUTPUTS = {'plant_sim': (c.STATE,), 'force_controller': (c.VALVE_CMD, c.FORCE_STATE),
-           'mrac_controller': (c.FORCE_CMD, c.MRAC_STATE), 'reference_generator': ()}
+ORDER = ('force_controller', 'mrac_controller', 'reference_generator', 'plant_sim')
+OUTPUTS = {'force_controller': (c.VALVE_CMD, c.FORCE_STATE),
+           'mrac_controller': (c.FORCE_CMD, c.MRAC_STATE),
+           'reference_generator': (c.REFERENCE, c.FORCE_CMD)}  # r, or fd in a force scenario
 
 
 class RosRunError(PneumracError):
@@ -115,14 +118,17 @@ def run_scenario_to_bag(scenario, bag_dir, duration=None, params_file=None, time
                 args += ['--params-file', f]
             if name in ('plant_sim', 'reference_generator'):
                 args += extra
+            if name == 'plant_sim':
+                # its state subscribers: the other nodes (2 without the MRAC) and the collector
+                args += ['-p', f'state_subscribers:={len(names)}']
             log = open(os.path.join(log_dir, f'{name}.log'), 'w+')
             proc = subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT)
             proc.node_name, proc.log = name, log
             procs.append(proc)
-            wanted = set(OUTPUTS[name]) & set(topics)
+            wanted = set(OUTPUTS.get(name, ())) & set(topics)
             if wanted:
                 spin_until(lambda: wanted <= set(collector.matched()), 30.0, f'the topics of {name}')
-        plant = procs[0]
+        plant = procs[-1]
         spin_until(lambda: plant.poll() is not None, timeout_s, 'the end of the run')
         end = time.monotonic() + 0.5   # the last messages in flight
         while time.monotonic() < end:
