@@ -296,6 +296,19 @@ def _start_loop(procs, ports):
     procs.node('reference_generator', 'reference_generator', *CONTROLLER_ARGS, rt=True)
 
 
+def _start_connected_loop(procs, graph, ports):
+    """The bridge and the controllers, until the test's graph sees them connected.
+
+    The caller starts the device after this, so t = 0 is the first sample every node
+    sees (the step times of the scenario then fall where the test expects)."""
+    _start_loop(procs, ports)
+    ok = _wait(lambda: graph.connected(
+        pubs=((c.VALVE_CMD, 1), (c.FORCE_CMD, 1), (c.REFERENCE, 1), (c.STATE, 1)),
+        subs=((c.STATE, 4), (c.VALVE_CMD, 1), (c.FORCE_CMD, 1), (c.REFERENCE, 1))), STARTUP_S, 0.1)
+    assert ok, 'the loop did not connect:\n' + procs.tails()
+    time.sleep(0.5)      # the last endpoint matches settle
+
+
 def _emulator_events(text):
     """[(mono, name, detail)] of the emulator's event lines."""
     out = []
@@ -588,14 +601,7 @@ def hil(tmp_path_factory):
     procs = Processes(folder, domain)
     contention = Contention(procs)
     try:
-        _start_loop(procs, ports)
-        # start the device last, once the loop is connected, so t = 0 is the first sample
-        # every node sees (the step times of the scenario then fall where the test expects)
-        ok = _wait(lambda: graph.connected(
-            pubs=((c.VALVE_CMD, 1), (c.FORCE_CMD, 1), (c.REFERENCE, 1), (c.STATE, 1)),
-            subs=((c.STATE, 4), (c.VALVE_CMD, 1), (c.FORCE_CMD, 1), (c.REFERENCE, 1))), STARTUP_S, 0.1)
-        assert ok, 'the loop did not connect:\n' + procs.tails()
-        time.sleep(0.5)
+        _start_connected_loop(procs, graph, ports)
         procs.emulator('emulator', '--bind', f'127.0.0.1:{ports[1]}', '--bridge', f'127.0.0.1:{ports[0]}',
                        '--params', PAPER, '--params', HARDWARE, '--scenario', 'step_60mm', rt=True)
         yield procs, graph, ports, contention
@@ -753,12 +759,7 @@ def test_lossy_link_stays_stable_and_counts_the_drops(tmp_path):
     procs = Processes(str(tmp_path), domain)
     contention = Contention(procs)
     try:
-        _start_loop(procs, ports)
-        ok = _wait(lambda: graph.connected(
-            pubs=((c.VALVE_CMD, 1), (c.FORCE_CMD, 1), (c.REFERENCE, 1), (c.STATE, 1)),
-            subs=((c.STATE, 4), (c.VALVE_CMD, 1), (c.FORCE_CMD, 1), (c.REFERENCE, 1))), STARTUP_S, 0.1)
-        assert ok, 'the loop did not connect:\n' + procs.tails()
-        time.sleep(0.5)
+        _start_connected_loop(procs, graph, ports)
         # sequence numbers start 3000 below 2**32: they wrap 3 s into the run
         procs.emulator('emulator', '--bind', f'127.0.0.1:{ports[1]}', '--bridge', f'127.0.0.1:{ports[0]}',
                        '--params', PAPER, '--params', HARDWARE, '--scenario', 'step_60mm',
