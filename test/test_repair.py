@@ -30,21 +30,15 @@ from pneumrac_ros.analysis.repair import repair_bag
 from pneumrac_ros.bags import BagError, BagWriter
 from pneumrac_ros.cli import main
 
+from test_plots_export import _parameter_event
+
 ROWS = 9000     # per topic: ~3.5 MB, four 1 MiB chunks of rosbags' mcap writer
 TOPICS = (contract.STATE, contract.REFERENCE, contract.MRAC_STATE)
 
 
 def _event(value):
-    types = bags.typestore().types
-    pv = types['rcl_interfaces/msg/ParameterValue'](
-        type=3, bool_value=False, integer_value=0, double_value=value, string_value='',
-        byte_array_value=np.zeros(0, np.uint8), bool_array_value=np.zeros(0, bool),
-        integer_array_value=np.zeros(0, np.int64), double_array_value=np.zeros(0, np.float64),
-        string_array_value=[])
-    return types[bags.PARAMETER_EVENT](
-        stamp=types['builtin_interfaces/msg/Time'](sec=1, nanosec=0), node='/mrac_controller',
-        new_parameters=[], changed_parameters=[types['rcl_interfaces/msg/Parameter'](
-            name='kp', value=pv)], deleted_parameters=[])
+    """A /parameter_events message: /mrac_controller's kp changed to ``value``."""
+    return _parameter_event('kp', value, 1)
 
 
 def _write(path, storage='mcap'):
