@@ -44,30 +44,39 @@ def pytest_unconfigure(config):
         shutil.rmtree(_session_tmp, ignore_errors=True)
 
 
-def next_domain_id():
-    """A domain id in 10..200 that differs for each call in this process and
-    (usually) from those of another test process running at the same time."""
-    span = _DOMAIN_HI - _DOMAIN_LO + 1
-    return _DOMAIN_LO + (os.getpid() * 37 + next(_domain_counter)) % span
+def next_domain_id(lo=_DOMAIN_LO, hi=_DOMAIN_HI):
+    """A domain id in lo..hi (default 10..200) that differs for each call in this
+    process and (usually) from those of another test process running at the same time."""
+    return lo + (os.getpid() * 37 + next(_domain_counter)) % (hi - lo + 1)
+
+
+def use_domain(monkeypatch, domain):
+    """Export ``domain`` as ROS_DOMAIN_ID for this test (and the processes it starts)."""
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+    return domain
+
+
+def context_on(domain):
+    """An initialised rclpy Context on ``domain``, shut down when the generator ends
+    (``yield from context_on(d)`` in a fixture)."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    try:
+        yield context
+    finally:
+        context.try_shutdown()
 
 
 @pytest.fixture
 def ros_domain(monkeypatch):
     """This test's ROS_DOMAIN_ID (an int), also set in os.environ for subprocesses."""
-    domain = next_domain_id()
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
-    return domain
+    return use_domain(monkeypatch, next_domain_id())
 
 
 @pytest.fixture
 def ros_context(ros_domain):
     """An isolated, initialised rclpy Context on this test's domain."""
-    import rclpy
-    from rclpy.context import Context
-
-    context = Context()
-    rclpy.init(context=context, domain_id=ros_domain)
-    try:
-        yield context
-    finally:
-        context.try_shutdown()
+    yield from context_on(ros_domain)

@@ -23,7 +23,6 @@ with test_player.py.
 """
 
 import collections
-import itertools
 import json
 import os
 import re
@@ -40,6 +39,7 @@ import yaml
 
 from pneumrac_ros import bags
 from pneumrac_ros import contract as c
+from conftest import context_on, next_domain_id, use_domain
 from test_nodes_lockstep import (REPO, assert_clean_exit, node_command, node_env,
                                  scenario_files, spin_until, start_node, stop_nodes)
 
@@ -52,34 +52,22 @@ SPLIT_S = 1.0                # max_bag_duration of the 'full' recorder
 
 # ----------------------------------------------------------------------------- helpers
 
-_domain_counter = itertools.count()
-
-
 def next_domain():
     """A ROS_DOMAIN_ID of 200..230 (the range these tests keep to, away from conftest's
     10..200), different for each call and usually from another test process's."""
-    return 200 + (os.getpid() * 7 + next(_domain_counter)) % 31
+    return next_domain_id(200, 230)
 
 
 @pytest.fixture
 def domain(monkeypatch):
     """This test's ROS_DOMAIN_ID, also in os.environ for the processes it starts."""
-    value = next_domain()
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(value))
-    return value
+    return use_domain(monkeypatch, next_domain())
 
 
 @pytest.fixture
 def context(domain):
     """An initialised rclpy Context on this test's domain."""
-    import rclpy
-    from rclpy.context import Context
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    try:
-        yield ctx
-    finally:
-        ctx.try_shutdown()
+    yield from context_on(domain)
 
 
 def start_tool(name, params, log_dir, extra_args=()):
