@@ -20,6 +20,7 @@ go through the typestore.
 No rclpy import at module level: bags can be written and read offline.
 """
 
+import contextlib
 import struct
 import threading
 from dataclasses import dataclass, field as dataclass_field
@@ -458,6 +459,14 @@ def read_bag(path, topics=None):
     """
     path = Path(path)
     wanted = _wanted(topics, path)
+    with _open_reader(path) as reader:
+        return _read_open(reader, path, wanted)
+
+
+@contextlib.contextmanager
+def _open_reader(path):
+    """An open rosbags Reader of the bag at ``path`` (checked first), closed on exit;
+    BagError (one line) if it cannot be opened."""
     _check_bag_path(path)
     try:
         reader = Reader(path)
@@ -467,7 +476,7 @@ def read_bag(path, topics=None):
     except _READ_ERRORS as err:
         raise BagError(f'{path}: storage is truncated or corrupt: {_one_line(err)}') from None
     try:
-        return _read_open(reader, path, wanted)
+        yield reader
     finally:
         try:
             reader.close()
@@ -577,16 +586,8 @@ def read_messages(path, topic):
     known to the Jazzy typestore. Raises BagError like :func:`read_bag`.
     """
     path = Path(path)
-    _check_bag_path(path)
     store = typestore()
-    try:
-        reader = Reader(path)
-        reader.open()
-    except (FileNotFoundError, PermissionError) as err:
-        raise BagError(f'{path}: cannot open bag: {_one_line(err)}') from None
-    except _READ_ERRORS as err:
-        raise BagError(f'{path}: storage is truncated or corrupt: {_one_line(err)}') from None
-    try:
+    with _open_reader(path) as reader:
         conns = [c for c in reader.connections if c.topic == topic]
         if not conns:
             raise BagError(f'{path}: topic {topic!r} is not in the bag')
@@ -598,11 +599,6 @@ def read_messages(path, topic):
         except _READ_ERRORS as err:
             raise BagError(f'{path}: storage is truncated or corrupt: '
                            f'{_one_line(err)}') from None
-    finally:
-        try:
-            reader.close()
-        except _READ_ERRORS:
-            pass
     out.sort(key=lambda m: m[0])
     return out
 
