@@ -125,9 +125,40 @@ def _pid_jiffies(pid):
         return 0
 
 
+def _demand_ns():
+    """{pid: (ppid, CPU time + run-queue wait, ns)} of every process (its main thread's
+    /proc/PID/schedstat): what each wanted of the CPUs, served or not."""
+    out = {}
+    for name in os.listdir('/proc'):
+        if not name.isdigit():
+            continue
+        try:
+            with open(f'/proc/{name}/stat', encoding='ascii') as f:
+                ppid = int(f.read().rsplit(')', 1)[1].split()[1])
+            with open(f'/proc/{name}/schedstat', encoding='ascii') as f:
+                run, wait = f.read().split()[:2]
+            out[int(name)] = (ppid, int(run) + int(wait))
+        except (OSError, ValueError, IndexError):
+            pass
+    return out
+
+
+def _descendants(table, root):
+    """``root`` and every process below it in ``table`` ({pid: (ppid, ...)})."""
+    mine, grew = {root}, True
+    while grew:
+        more = {pid for pid, (ppid, _) in table.items() if ppid in mine} - mine
+        mine |= more
+        grew = bool(more)
+    return mine
+
+
 class Contention:
     """The share of all CPUs that *other* work used since ``start()``: busy time from
-    /proc/stat minus the CPU time of this test process and its children."""
+    /proc/stat minus the CPU time of this test process and its children; or, if more,
+    the share other processes *wanted* (CPU time plus time runnable but waiting, from
+    /proc/PID/schedstat): a loop under SCHED_RR starves normal-priority work, which
+    then uses little CPU but still delays this test's own probe and pytest."""
 
     def __init__(self, procs=None):
         self.procs = procs
@@ -146,6 +177,8 @@ class Contention:
         except (OSError, ValueError):
             self.t0 = self.idle0 = 0
         self.mine0 = self._mine()
+        self.wall0 = time.monotonic_ns()
+        self.demand0 = _demand_ns()
 
     def fraction(self):
         try:
@@ -154,7 +187,18 @@ class Contention:
             return 0.0
         span = max(total - self.t0, 1)
         other = (total - self.t0) - (idle - self.idle0) - (self._mine() - self.mine0)
-        return max(other, 0) / span
+        return max(max(other, 0) / span, self._wanted())
+
+    def _wanted(self):
+        now = _demand_ns()
+        mine = _descendants(now, os.getpid())
+        # kernel threads (children of kthreadd, pid 2) queue behind the RR loop too, but
+        # they are not other work
+        wanted = sum(ns - self.demand0.get(pid, (0, 0))[1]
+                     for pid, (ppid, ns) in now.items()
+                     if pid not in mine and pid != 2 and ppid != 2)
+        wall = max(time.monotonic_ns() - self.wall0, 1) * (os.cpu_count() or 1)
+        return min(max(wanted, 0) / wall, 1.0)
 
 
 #: The realtime loop has a delay margin of about 2 ms (CONTROLLER_ARGS); on a machine that
