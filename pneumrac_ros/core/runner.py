@@ -42,6 +42,15 @@ class Loop:
         return d
 
 
+def published_topics(params):
+    """The contract topics a run of ``params`` publishes, in contract order: a force-target
+    scenario has no reference and no MRAC, and the truth only with ``publish_truth``."""
+    force_target = params['reference_generator']['target'] == 'force'
+    return [t for t in c.TOPICS
+            if not (force_target and t in (c.REFERENCE, c.MRAC_STATE))
+            and not (t == c.PLANT_TRUTH and not params['plant_sim']['publish_truth'])]
+
+
 def run(params, duration=None, topics=None, valve_hook=None):
     """Run one experiment; returns {topic: ndarray(n, nfields)}.
 
@@ -54,12 +63,7 @@ def run(params, duration=None, topics=None, valve_hook=None):
     """
     loop = Loop(params)
     n = int(round(loop.duration(duration) / loop.dt)) + 1
-    keep = set(topics or c.TOPICS)
-    if loop.force_target:
-        keep.discard(c.REFERENCE)
-        keep.discard(c.MRAC_STATE)
-    if not params['plant_sim']['publish_truth']:
-        keep.discard(c.PLANT_TRUTH)
+    keep = set(topics or c.TOPICS) & set(published_topics(params))
     out = {t: np.empty((n, len(c.FIELDS[t]))) for t in keep}
     plant, force, mrac, ref = loop.plant, loop.force, loop.mrac, loop.reference
     dt = loop.dt

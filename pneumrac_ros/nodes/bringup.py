@@ -46,6 +46,7 @@ from std_msgs.msg import Float64MultiArray
 from .. import contract as c
 from ..core import params as core_params
 from ..core.errors import PneumracError
+from ..core.runner import published_topics
 from . import common
 
 
@@ -118,14 +119,6 @@ def _parser():
     return p
 
 
-def loop_topics(params):
-    """The contract topics a run of ``params`` publishes (a force-target scenario has no
-    reference and no MRAC)."""
-    force_target = params['reference_generator']['target'] == 'force'
-    return [t for t in c.TOPICS if not (force_target and t in (c.REFERENCE, c.MRAC_STATE))
-            and not (t == c.PLANT_TRUTH and not params['plant_sim']['publish_truth'])]
-
-
 def build_nodes(context, params, duration, bag=None, node_kwargs=None):
     """The loop's nodes in ``context``: (plant, [all nodes], recorder or None).
 
@@ -148,7 +141,7 @@ def build_nodes(context, params, duration, bag=None, node_kwargs=None):
     nodes.append(ReferenceGeneratorNode(parameter_overrides=ref_overrides, **kw))
     recorder = None
     if bag is not None:
-        recorder = make_recorder(context, bag, topics=[c.relative(t) for t in loop_topics(params)]
+        recorder = make_recorder(context, bag, topics=[c.relative(t) for t in published_topics(params)]
                                  + [PARAMETER_EVENTS], **(node_kwargs or {}))
         nodes.append(recorder)
     plant = nodes[0]

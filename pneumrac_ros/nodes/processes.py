@@ -28,6 +28,7 @@ from .. import bags
 from .. import contract as c
 from ..core import params as core_params
 from ..core.errors import PneumracError
+from ..core.runner import published_topics
 
 ORDER = ('force_controller', 'mrac_controller', 'reference_generator', 'plant_sim')
 OUTPUTS = {'force_controller': (c.VALVE_CMD, c.FORCE_STATE),
@@ -94,7 +95,7 @@ def run_scenario_to_bag(scenario, bag_dir, duration=None, params_file=None, time
 
     context = Context()
     rclpy.init(context=context, domain_id=int(env.get('ROS_DOMAIN_ID', '0')))
-    topics = [t for t in c.TOPICS if not (force_target and t in (c.REFERENCE, c.MRAC_STATE))]
+    topics = published_topics(values)
     collector = Collector(topics, context=context)
     executor = EventsExecutor(context=context)
     executor.add_node(collector)
