@@ -109,12 +109,10 @@ def _nodes(context):
     record = LaunchConfiguration('record').perform(context).lower() in ('true', '1', 'yes')
     force = _force_target(files)
     names = [n for n in (plant,) + NODES[1:] if not (force and n == 'mrac_controller')]
+    # the bridge takes its own file; the controllers take it last (realtime, kv)
+    hardware = [_hardware_file(context)] if plant == 'hardware_bridge' else []
     for name in names:
-        if plant == 'hardware_bridge':
-            # the bridge takes its own file; the controllers take it last (realtime, kv)
-            node_files = [_hardware_file(context)] if name == plant else files + [_hardware_file(context)]
-        else:
-            node_files = files
+        node_files = hardware if name == 'hardware_bridge' else files + hardware
         parameters = _sections(node_files, name) if namespace else list(node_files)
         if name == 'plant_sim' and record:
             parameters.append({'state_subscribers': 4})
