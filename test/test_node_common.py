@@ -28,7 +28,7 @@ from pneumrac_ros.core.errors import ParameterError
 from pneumrac_ros.core.params import NODE_PARAMS, SCHEMA, defaults
 from pneumrac_ros.nodes import common
 
-from test_nodes_lockstep import retire_node
+from test_nodes_lockstep import retire_node, spin_until
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TIMEOUT_S = 15.0
@@ -45,17 +45,8 @@ class SchemaNode(Node):
         self.params = common.declare_from_schema(self, key, self.applied.append, check=check)
 
 
-def spin_until(executor, done, timeout=TIMEOUT_S):
-    """Spin ``executor`` until ``done()`` is true; fail after ``timeout`` seconds."""
-    end = time.monotonic() + timeout
-    while not done():
-        if time.monotonic() > end:
-            pytest.fail(f'timed out after {timeout} s')
-        executor.spin_once(timeout_sec=0.05)
-
-
 def call(executor, future):
-    spin_until(executor, future.done)
+    spin_until(executor, future.done, TIMEOUT_S, 'a service reply')
     return future.result()
 
 
@@ -604,14 +595,14 @@ def test_run_exits_0_on_signal_after_on_shutdown(ros_context, tmp_path, sig, exe
     proc, marker = _start(tmp_path, executor=executor)
     try:
         _wait_for(marker, 'spinning', proc)
-        spin_until(ex, lambda: got)      # matched both ways: messages flow
+        spin_until(ex, lambda: got, TIMEOUT_S, 'the first message')   # matched both ways: messages flow
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=TIMEOUT_S)
         assert proc.returncode == 0, out
         assert 'Traceback' not in out, out
         assert 'on_shutdown' in marker.read_text()
         # The safe-state message of on_shutdown() really left the process.
-        spin_until(ex, lambda: got[-1] != 'running')
+        spin_until(ex, lambda: got[-1] != 'running', TIMEOUT_S, 'the end of the run')
         assert got[-1] == 'safe kp=4000' and set(got[:-1]) == {'running'}
     finally:
         if proc.poll() is None:

@@ -138,15 +138,15 @@ def _launch_tree():
     return ast.parse(open(LAUNCH, encoding='utf-8').read(), LAUNCH)
 
 
-def _launch_function(name):
-    """One top-level function of the launch file, executed on its own (it needs os, yaml)."""
+def _launch_functions(*names):
+    """Top-level functions of the launch file, executed on their own in one namespace
+    (they need os and yaml, and may call each other); returned in the order asked."""
     import yaml
-    source = open(LAUNCH, encoding='utf-8').read()
-    tree = ast.parse(source, LAUNCH)
-    (fn,) = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == name]
+    fns = [n for n in _launch_tree().body if isinstance(n, ast.FunctionDef) and n.name in names]
+    assert sorted(f.name for f in fns) == sorted(names), names
     namespace = {'os': os, 'yaml': yaml}
-    exec(compile(ast.Module(body=[fn], type_ignores=[]), LAUNCH, 'exec'), namespace)
-    return namespace[name]
+    exec(compile(ast.Module(body=fns, type_ignores=[]), LAUNCH, 'exec'), namespace)
+    return [namespace[name] for name in names]
 
 
 def test_launch_file_starts_the_loop_and_declares_its_arguments():
@@ -178,7 +178,7 @@ def test_launch_file_namespaced_parameters_equal_the_params_files(scenario, plan
     parameters the node gets from the files without one (for the hardware loop: the bridge
     its file, the controllers theirs and then the bridge's, as the launch file does)."""
     from pneumrac_ros.core import params as P
-    sections = _launch_function('_sections')
+    (sections,) = _launch_functions('_sections')
     files = [os.path.join(REPO, 'config', 'paper.yaml'), P.scenario_path(scenario)]
     hardware = os.path.join(REPO, 'config', 'hardware.yaml')
     if plant == 'hardware_bridge':
@@ -223,15 +223,12 @@ def test_hardware_launch_file_is_the_sim_launch_file_with_the_bridge():
 def test_launch_file_leaves_the_mrac_out_of_a_force_scenario():
     from pneumrac_ros import contract as c
     from pneumrac_ros.core import params as P
-    sections = _launch_function('_sections')
-    namespace = {'os': os, '_sections': sections}
-    fn = [n for n in _launch_tree().body if isinstance(n, ast.FunctionDef) and n.name == '_force_target']
-    exec(compile(ast.Module(body=fn, type_ignores=[]), LAUNCH, 'exec'), namespace)
+    _, force_target = _launch_functions('_sections', '_force_target')
     paper = os.path.join(REPO, 'config', 'paper.yaml')
     for scenario in ('force_1hz', 'force_20hz', 'step_60mm', 'sine_1hz'):
         files = [paper, P.scenario_path(scenario)]
         expected = P.load_params(files)['reference_generator']['target'] == 'force'
-        assert namespace['_force_target'](files) == expected == scenario.startswith('force')
+        assert force_target(files) == expected == scenario.startswith('force')
     assigns = {n.targets[0].id: n.value for n in _launch_tree().body
                if isinstance(n, ast.Assign) and isinstance(n.targets[0], ast.Name)}
     recorded = {('/' + t).replace('//', '/') for t in ast.literal_eval(assigns['FORCE_TOPICS'])}
