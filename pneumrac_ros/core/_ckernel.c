@@ -39,6 +39,10 @@ typedef struct {
     double clamped;
     double mains60, mains180, w60, w180, ph60, ph180;    /* SensorModel.signal */
     double vel_w, vel_dt, vel_alpha;                     /* FirstOrderDifferentiator */
+    /* realism (Plant._derive, SensorModel): 0.0 / 1.0 flags and their values */
+    double paths, exponent, leak, gain_pos, gain_neg, drop_per_flow2;   /* spool_to_paths */
+    double lugre, sigma0, sigma1;                        /* LuGreFriction */
+    double pos_cal, pos_gain, pos_off;                   /* SensorModel.signal */
 } Constants;
 
 #define CONSTANT_NAMES \
@@ -52,7 +56,10 @@ typedef struct {
     "fc_pos", "fc_neg", "fs", "inv_vs2", "fv", \
     "clamped", \
     "mains60", "mains180", "w60", "w180", "ph60", "ph180", \
-    "vel_w", "vel_dt", "vel_alpha"
+    "vel_w", "vel_dt", "vel_alpha", \
+    "paths", "exponent", "leak", "gain_pos", "gain_neg", "drop_per_flow2", \
+    "lugre", "sigma0", "sigma1", \
+    "pos_cal", "pos_gain", "pos_off"
 
 /* The force controller's constants; keep in the order of FORCE_CONSTANTS below. */
 typedef struct {
@@ -75,7 +82,18 @@ typedef struct {
     int stuck;
     double y, yd;              /* spool */
     double z, x_prev, velocity; /* analog velocity filter */
+    double ps_valve;           /* supply pressure at the valve (Plant.ps_valve) */
+    double bristle;            /* LuGre deflection (Plant.z) */
 } State;
+
+/* What the valve offers the chambers over a substep: the signed area of the paper's
+ * valve, or (Constants.paths) the four metering areas of valve.spool_to_paths with the
+ * supply pressure at the valve. */
+typedef struct {
+    double area;
+    double p[4];
+    double ps;
+} Opening;
 
 /* Python's max(a, b) and min(a, b) on two floats: the first unless the second is
  * strictly larger (smaller). */
@@ -118,11 +136,16 @@ static void branch_psi(const Flow *f, double ps, double patm, int positive, doub
     }
 }
 
-/* PneumaticModel.mass_flows */
-static void mass_flows(const Constants *k, double area, double pa, double pb,
+/* PneumaticModel.mass_flows, or PneumaticModel.path_mass_flows with the realistic valve */
+static void mass_flows(const Constants *k, const Opening *o, double pa, double pb,
                        double *ma, double *mb)
 {
-    double psi_a, psi_b;
+    double psi_a, psi_b, area = o->area;
+    if (k->paths != 0.0) {
+        *ma = o->p[0] * psi(&k->flow, o->ps, pa) - o->p[1] * psi(&k->flow, pa, k->patm);
+        *mb = o->p[2] * psi(&k->flow, o->ps, pb) - o->p[3] * psi(&k->flow, pb, k->patm);
+        return;
+    }
     if (area == 0.0) {
         *ma = 0.0;
         *mb = 0.0;
@@ -135,7 +158,7 @@ static void mass_flows(const Constants *k, double area, double pa, double pb,
 
 /* Plant._pressure_rates (Cylinder.volumes) */
 static void pressure_rates(const Constants *k, double x, double v, double pa, double pb,
-                           double area, double *dpa, double *dpb)
+                           const Opening *area, double *dpa, double *dpb)
 {
     double va = k->va0 + k->aa * x;
     double vb = k->vb0 - k->ab * x;
@@ -146,8 +169,8 @@ static void pressure_rates(const Constants *k, double x, double v, double pa, do
 }
 
 /* Plant._pressures_at_rest */
-static void pressures_at_rest(const Constants *k, double x, double pa, double pb, double area,
-                              double h, double *pa_new, double *pb_new)
+static void pressures_at_rest(const Constants *k, double x, double pa, double pb,
+                              const Opening *area, double h, double *pa_new, double *pb_new)
 {
     double dpa, dpb, pa2, pb2, dpa2, dpb2;
     pressure_rates(k, x, 0.0, pa, pb, area, &dpa, &dpb);
@@ -179,7 +202,7 @@ static double mass_at(const Constants *k, double t)
 }
 
 /* Plant._substep */
-static void substep(const Constants *k, State *s, double t, double h, double area)
+static void substep(const Constants *k, State *s, double t, double h, const Opening *area)
 {
     double m = mass_at(k, t);
     double pa = s->pa, pb = s->pb, x = s->x, v = s->v;
@@ -249,6 +272,76 @@ static void substep(const Constants *k, State *s, double t, double h, double are
     s->v = v_new;
 }
 
+/* LuGreFriction.force: the friction force at velocity v and deflection z */
+static double lugre_force(const Constants *k, double v, double z)
+{
+    double e = exp(-v * v * k->inv_vs2);
+    double g = (v > 0.0 ? k->fc_pos : k->fc_neg) + k->fs * e;
+    double zd = v - k->sigma0 * fabs(v) * z / g;
+    return k->sigma0 * z + k->sigma1 * e * zd + k->fv * v;
+}
+
+/* LuGreFriction.transition */
+static double lugre_transition(const Constants *k, double z, double v, double h)
+{
+    double g, a, zss;
+    if (v == 0.0)
+        return z;
+    g = (v > 0.0 ? k->fc_pos : k->fc_neg) + k->fs * exp(-v * v * k->inv_vs2);
+    a = k->sigma0 * fabs(v) / g;
+    zss = copysign(g, v) / k->sigma0;
+    return zss + (z - zss) * exp(-a * h);
+}
+
+/* Plant._substep_lugre */
+static void substep_lugre(const Constants *k, State *s, double t, double h, const Opening *area)
+{
+    double m = mass_at(k, t);
+    double pa = s->pa, pb = s->pb, x = s->x, v = s->v, z = s->bristle;
+    double mg = m * k->g_cos;
+    double inv_m, f_app, ff1, a1, a2, dpa, dpb, dpa2, dpb2, x2, v2, z2, pa2, pb2;
+    double f_app2, ff2, x_new, v_new;
+    if (k->clamped != 0.0) {
+        pressures_at_rest(k, x, pa, pb, area, h, &s->pa, &s->pb);
+        s->f_friction = cylinder_force(k, s->pa, s->pb) + mg;
+        s->acc = 0.0;
+        return;
+    }
+    inv_m = 1.0 / m;
+    f_app = cylinder_force(k, pa, pb) + mg;
+    ff1 = lugre_force(k, v, z);
+    a1 = (f_app - ff1) * inv_m;
+    pressure_rates(k, x, v, pa, pb, area, &dpa, &dpb);
+    x2 = x + h * v;
+    v2 = v + h * a1;
+    z2 = lugre_transition(k, z, v, h);
+    pa2 = pa + h * dpa;
+    pb2 = pb + h * dpb;
+    f_app2 = cylinder_force(k, pa2, pb2) + mg;
+    ff2 = lugre_force(k, v2, z2);
+    a2 = (f_app2 - ff2) * inv_m;
+    pressure_rates(k, x2, v2, pa2, pb2, area, &dpa2, &dpb2);
+    x_new = x + 0.5 * h * (v + v2);
+    v_new = v + 0.5 * h * (a1 + a2);
+    s->bristle = lugre_transition(k, z, 0.5 * (v + v2), h);
+    s->pa = py_max(pa + 0.5 * h * (dpa + dpa2), 0.0);
+    s->pb = py_max(pb + 0.5 * h * (dpb + dpb2), 0.0);
+    s->acc = 0.5 * (a1 + a2);
+    s->f_friction = ff2;
+    s->stuck = 0;
+    if (x_new >= k->half) {
+        x_new = k->half;
+        if (v_new > 0.0)
+            v_new = 0.0;
+    } else if (x_new <= -k->half) {
+        x_new = -k->half;
+        if (v_new < 0.0)
+            v_new = 0.0;
+    }
+    s->x = x_new;
+    s->v = v_new;
+}
+
 /* SpoolDynamics.step */
 static double spool_step(const Constants *k, State *s, double y_cmd)
 {
@@ -277,9 +370,48 @@ static double spool_to_area(double y, double max_area, double dead_band)
     return copysign(frac * max_area, y);
 }
 
+/* valve.spool_to_paths */
+static void spool_to_paths(const Constants *k, double y, double *paths)
+{
+    double a = fabs(y), frac, opening, leak = k->leak;
+    if (a <= k->db) {
+        paths[0] = leak;
+        paths[1] = leak;
+        paths[2] = leak;
+        paths[3] = leak;
+        return;
+    }
+    frac = py_min((a - k->db) / (1.0 - k->db), 1.0);
+    if (y > 0.0) {
+        opening = k->amax * pow(frac, k->exponent) * k->gain_pos;
+        paths[0] = leak + opening;
+        paths[1] = leak;
+        paths[2] = leak;
+        paths[3] = leak + opening;
+        return;
+    }
+    opening = k->amax * pow(frac, k->exponent) * k->gain_neg;
+    paths[0] = leak;
+    paths[1] = leak + opening;
+    paths[2] = leak + opening;
+    paths[3] = leak;
+}
+
+/* Plant._supply_after (PneumaticModel.supply_flow) */
+static void supply_after(const Constants *k, State *s, const Opening *o)
+{
+    double q;
+    if (k->drop_per_flow2 == 0.0)
+        return;
+    q = o->p[0] * psi(&k->flow, s->ps_valve, s->pa) + o->p[2] * psi(&k->flow, s->ps_valve, s->pb);
+    s->ps_valve = py_max(k->ps - k->drop_per_flow2 * q * fabs(q), k->patm);
+}
+
 /* SensorModel.signal */
 static double pot_signal(const Constants *k, double x, double t)
 {
+    if (k->pos_cal != 0.0)
+        x = x * k->pos_gain + k->pos_off;
     if (k->mains60 == 0.0 && k->mains180 == 0.0)
         return x;
     return (x + k->mains60 * sin(k->w60 * t + k->ph60)
@@ -297,14 +429,28 @@ static void analog(const Constants *k, State *s, double x, double t)
 }
 
 /* Plant._advance_python */
-static void advance_state(const Constants *k, State *s, double y_cmd, long long k0)
+static void advance_state(const Constants *k, State *s, double y_cmd, long long k0,
+                          double early, long long split)
 {
     long long n = (long long)k->substeps, i;
-    double h = k->h, t, area;
+    double h = k->h, t, y;
+    Opening o;
+    o.area = 0.0;
+    o.p[0] = o.p[1] = o.p[2] = o.p[3] = 0.0;
     for (i = 0; i < n; i++) {
         t = (double)(k0 * n + i) * h;
-        area = spool_to_area(spool_step(k, s, y_cmd), k->amax, k->db);
-        substep(k, s, t, h, area);
+        y = spool_step(k, s, i < split ? early : y_cmd);
+        if (k->paths != 0.0)
+            spool_to_paths(k, y, o.p);
+        else
+            o.area = spool_to_area(y, k->amax, k->db);
+        o.ps = s->ps_valve;
+        if (k->lugre != 0.0)
+            substep_lugre(k, s, t, h, &o);
+        else
+            substep(k, s, t, h, &o);
+        if (k->paths != 0.0)
+            supply_after(k, s, &o);
         analog(k, s, s->x, t + h);
     }
 }
@@ -397,21 +543,23 @@ static PyObject *force_step(PyObject *module, PyObject *const *args, Py_ssize_t 
 
 PyDoc_STRVAR(advance_doc,
 "advance(constants, y_cmd, k0, x, v, acc, pa, pb, f_friction, stuck, y, yd, z, x_prev,\n"
-"        velocity) -> the same 12 state values after one control period\n\n"
-"constants: bytes of the doubles named by CONSTANTS; y_cmd: the spool command held;\n"
-"k0: the index of the control period; stuck is a bool, the rest floats.");
+"        velocity, early, split, ps_valve, bristle) -> the 14 state values after one\n"
+"        control period (x .. velocity, ps_valve, bristle)\n\n"
+"constants: bytes of the doubles named by CONSTANTS; y_cmd: the spool command held\n"
+"(early over the first split substeps: a transport delay); k0: the index of the control\n"
+"period; stuck is a bool, split an int, the rest floats.");
 
 static PyObject *advance(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
 {
     Constants k;
     State s;
-    double y_cmd, vals[12];
-    long long k0;
+    double y_cmd, early, vals[14];
+    long long k0, split;
     int stuck, i;
     PyObject *out;
     (void)module;
-    if (nargs != 15) {
-        PyErr_Format(PyExc_TypeError, "advance() takes 15 arguments (%zd given)", nargs);
+    if (nargs != 19) {
+        PyErr_Format(PyExc_TypeError, "advance() takes 19 arguments (%zd given)", nargs);
         return NULL;
     }
     if (!PyBytes_Check(args[0]) || PyBytes_GET_SIZE(args[0]) != (Py_ssize_t)sizeof(Constants)) {
@@ -436,17 +584,21 @@ static PyObject *advance(PyObject *module, PyObject *const *args, Py_ssize_t nar
     s.z = PyFloat_AsDouble(args[12]);
     s.x_prev = PyFloat_AsDouble(args[13]);
     s.velocity = PyFloat_AsDouble(args[14]);
+    early = PyFloat_AsDouble(args[15]);
+    split = PyLong_AsLongLong(args[16]);
+    s.ps_valve = PyFloat_AsDouble(args[17]);
+    s.bristle = PyFloat_AsDouble(args[18]);
     if (stuck < 0 || PyErr_Occurred())
         return NULL;
     s.stuck = stuck;
-    advance_state(&k, &s, y_cmd, k0);
-    out = PyTuple_New(12);
+    advance_state(&k, &s, y_cmd, k0, early, split);
+    out = PyTuple_New(14);
     if (out == NULL)
         return NULL;
     vals[0] = s.x; vals[1] = s.v; vals[2] = s.acc; vals[3] = s.pa; vals[4] = s.pb;
     vals[5] = s.f_friction; vals[6] = 0.0; vals[7] = s.y; vals[8] = s.yd; vals[9] = s.z;
-    vals[10] = s.x_prev; vals[11] = s.velocity;
-    for (i = 0; i < 12; i++) {
+    vals[10] = s.x_prev; vals[11] = s.velocity; vals[12] = s.ps_valve; vals[13] = s.bristle;
+    for (i = 0; i < 14; i++) {
         PyObject *item = i == 6 ? PyBool_FromLong(s.stuck) : PyFloat_FromDouble(vals[i]);
         if (item == NULL) {
             Py_DECREF(out);

@@ -35,6 +35,9 @@ CONSTANTS = (
     'clamped',
     'mains60', 'mains180', 'w60', 'w180', 'ph60', 'ph180',
     'vel_w', 'vel_dt', 'vel_alpha',
+    'paths', 'exponent', 'leak', 'gain_pos', 'gain_neg', 'drop_per_flow2',
+    'lugre', 'sigma0', 'sigma1',
+    'pos_cal', 'pos_gain', 'pos_off',
 )
 _PACK = struct.Struct(f'{len(CONSTANTS)}d').pack
 #: The force controller's constants, in the order of its ForceConstants struct.
@@ -89,17 +92,22 @@ class CKernel:
             fr.fc_pos, fr.fc_neg, fr.fs, fr.inv_vs2, fr.fv,
             1.0 if plant.clamped else 0.0,
             sn.mains60, sn.mains180, sn.w60, sn.w180, sn.ph60, sn.ph180,
-            sn.vel.w, sn.vel.dt, sn.vel.alpha)
+            sn.vel.w, sn.vel.dt, sn.vel.alpha,
+            1.0 if plant.paths else 0.0, cfg.valve_area_exponent, cfg.valve_leakage_area,
+            plant.gain_pos, plant.gain_neg, plant.drop_per_flow2,
+            1.0 if plant.lugre else 0.0, cfg.lugre_stiffness, cfg.lugre_damping,
+            1.0 if sn.pos_cal else 0.0, sn.pos_gain, sn.pos_off)
 
     @staticmethod
-    def advance(plant, y_cmd: float) -> None:
+    def advance(plant, y_cmd: float, early: float = 0.0, split: int = 0) -> None:
         """The substeps of one control period, as ``Plant._advance_python`` does them."""
         sp, sn = plant.spool, plant.sensors
         vel = sn.vel
         (plant.x, plant.v, plant.acc, plant.pa, plant.pb, plant.f_friction, plant.stuck,
-         sp.y, sp.yd, vel.z, vel.x_prev, sn.velocity) = _ckernel.advance(
+         sp.y, sp.yd, vel.z, vel.x_prev, sn.velocity, plant.ps_valve, plant.z) = _ckernel.advance(
             plant._constants, y_cmd, plant.k, plant.x, plant.v, plant.acc, plant.pa, plant.pb,
-            plant.f_friction, plant.stuck, sp.y, sp.yd, vel.z, vel.x_prev, sn.velocity)
+            plant.f_friction, plant.stuck, sp.y, sp.yd, vel.z, vel.x_prev, sn.velocity,
+            early, split, plant.ps_valve, plant.z)
 
 
     @staticmethod

@@ -141,3 +141,21 @@ class PneumaticModel:
             return 0.0, 0.0
         psi_a, psi_b = self.branch_psi(area > 0.0, pa, pb)
         return area * psi_a, -area * psi_b
+
+    def path_mass_flows(self, paths: tuple[float, float, float, float], pa: float, pb: float,
+                        ps: float) -> tuple[float, float]:
+        """Mass flows (m_dot_a, m_dot_b) into the chambers, kg/s, through the four metering
+        areas ``paths`` (m^2: supply -> a, a -> exhaust, supply -> b, b -> exhaust; see
+        :func:`.valve.spool_to_paths`) with the supply at ``ps`` (Pa abs) at the valve: each
+        chamber gains what its supply path lets in and loses what its exhaust path lets out,
+        so a leaking valve at null holds both chambers between supply and atmosphere."""
+        flow, patm = self.flow, self.atmospheric_pressure
+        a_sa, a_ae, a_sb, a_be = paths
+        return (a_sa * flow.psi(ps, pa) - a_ae * flow.psi(pa, patm),
+                a_sb * flow.psi(ps, pb) - a_be * flow.psi(pb, patm))
+
+    def supply_flow(self, paths: tuple[float, float, float, float], pa: float, pb: float,
+                    ps: float) -> float:
+        """Mass flow drawn from the supply (kg/s) through the supply paths of ``paths``."""
+        flow = self.flow
+        return paths[0] * flow.psi(ps, pa) + paths[2] * flow.psi(ps, pb)

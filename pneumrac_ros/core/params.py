@@ -269,9 +269,9 @@ PLANT_PARAMS = [
     _p('sensor_noise', True, 'Master switch of every sensor noise source', '', read_only=True),
     _p('noise_seed', 1, 'Seed of the sensor noise generator (a seed makes a run reproducible)', '', lo=0, read_only=True),
     _p('position_noise_std', 3.0e-6, 'White noise of the potentiometer reading (1 sigma)', 'm', lo=0.0, read_only=True),
-    _p('mains_noise_60hz', 2.0e-5, 'Amplitude of the 60 Hz mains pick-up on the position signal '
+    _p('mains_noise_60hz', 1.5e-5, 'Amplitude of the 60 Hz mains pick-up on the position signal '
        '(section 5.2 spectrum)', 'm', lo=0.0, read_only=True),
-    _p('mains_noise_180hz', 8.0e-6, 'Amplitude of the 180 Hz mains harmonic on the position signal', 'm',
+    _p('mains_noise_180hz', 6.0e-6, 'Amplitude of the 180 Hz mains harmonic on the position signal', 'm',
        lo=0.0, read_only=True),
     _p('position_quantization', 3.05e-6, 'Position ADC step: Midori LP-100F 100 mm on 10 V, '
        'PCI-6031E 16 bit on +-10 V', 'm', lo=0.0, read_only=True),
@@ -279,6 +279,52 @@ PLANT_PARAMS = [
     _p('pressure_quantization', 30.5, 'Pressure ADC step: 10 bar on 10 V, 16 bit on +-10 V', 'Pa', lo=0.0, read_only=True),
     _p('velocity_filter_hz', 33.0, 'Analog differentiating filter roll-off (section 5)', 'Hz', lo=0.1, read_only=True),
     _p('acceleration_filter_hz', 30.0, 'Digital differentiating filter roll-off (section 5)', 'Hz', lo=0.1, read_only=True),
+    # -- a plant that differs from the controllers' model as a real bench does (README, "Plant
+    # realism"; config/bench.yaml). Every entry's default leaves the plant as above, bit for bit.
+    _p('valve_null_offset', 0.0, 'Valve: the spool is centred at 5 V + this (null offset of the valve '
+       'electronics; the MPYE-5 data sheet allows about +-0.1 V)', 'V', lo=-1.0, hi=1.0, read_only=True),
+    _p('valve_area_exponent', 1.0, 'Valve: orifice area grows as (opening beyond the dead band)^n of '
+       'full travel (1: linear; > 1: progressive, as round ports open)', '', lo=0.5, hi=3.0,
+       read_only=True),
+    _p('valve_leakage_area', 0.0, 'Valve: area of each of the four metering paths when closed (spool '
+       'clearance leakage at null; it adds to the opening area)', 'm^2', lo=0.0, hi=1.0e-4,
+       read_only=True),
+    _p('valve_flow_asymmetry', 0.0, 'Valve: the paths a positive spool opens (supply -> a, b -> '
+       'exhaust) get (1 + this) of the area, those a negative spool opens (1 - this)', '',
+       lo=-0.5, hi=0.5, read_only=True),
+    _p('supply_drop', 0.0, 'Supply line: drop of the supply pressure at the valve while it draws the '
+       'choked flow of its full opening to atmosphere; quadratic in the flow drawn (turbulent line)',
+       'Pa', lo=0.0, hi=1.0e6, read_only=True),
+    _p('transport_delay_samples', 0.0, 'Loop: the valve gets each command this many sample periods '
+       'late (DAQ output latency, a loop of processes); fractional, resolved to a physics substep',
+       '', lo=0.0, hi=100.0, read_only=True),
+    _p('sensor_delay_samples', 0, 'Sensors: every measured channel reaches the state this many sample '
+       'periods late (ADC pipeline, anti-aliasing filters), still stamped with the current time', '',
+       lo=0, hi=100, read_only=True),
+    _p('position_sensor_offset', 0.0, 'Sensors: offset of the potentiometer reading (calibration '
+       'error of its zero)', 'm', lo=-0.01, hi=0.01, read_only=True),
+    _p('position_sensor_gain_error', 0.0, 'Sensors: relative scale error of the potentiometer '
+       '(0.01: it reads 1 % long)', '', lo=-0.2, hi=0.2, read_only=True),
+    _p('pressure_a_sensor_offset', 0.0, 'Sensors: offset of the chamber a transducer (SDE-16: zero '
+       'error up to about 1 % of its 10 bar span)', 'Pa', lo=-1.0e5, hi=1.0e5, read_only=True),
+    _p('pressure_a_sensor_gain_error', 0.0, 'Sensors: relative scale error of the chamber a '
+       'transducer', '', lo=-0.2, hi=0.2, read_only=True),
+    _p('pressure_b_sensor_offset', 0.0, 'Sensors: offset of the chamber b transducer', 'Pa',
+       lo=-1.0e5, hi=1.0e5, read_only=True),
+    _p('pressure_b_sensor_gain_error', 0.0, 'Sensors: relative scale error of the chamber b '
+       'transducer', '', lo=-0.2, hi=0.2, read_only=True),
+    _p('velocity_noise_std', 0.0, 'Sensors: white noise the analog differentiator and its ADC channel '
+       'add to the sampled velocity (1 sigma; with sensor_noise)', 'm/s', lo=0.0, hi=1.0,
+       read_only=True),
+    _p('friction_model', 'karnopp', "Friction: 'karnopp' (Eq. 1 sliding, stiction below the "
+       "break-away force) or 'lugre' (bristle state: pre-sliding spring, rate-dependent break-away, "
+       'steady-state friction = Eq. 1)', '', choices=('karnopp', 'lugre'), read_only=True),
+    _p('lugre_stiffness', 1.5e5, 'Friction, lugre: bristle stiffness sigma_0 (pre-sliding '
+       'displacement = force / sigma_0: ~30 um at the break-away force)', 'N/m', lo=0.0,
+       lo_open=True, hi=1.0e8, read_only=True),
+    _p('lugre_damping', 400.0, 'Friction, lugre: bristle damping sigma_1 at rest (faded with '
+       'exp(-(v/v_s)^2) while sliding); ~sqrt(sigma_0 M), a damped pre-sliding mode', 'N*s/m',
+       lo=0.0, hi=1.0e5, read_only=True),
 ]
 
 FORCE_PARAMS = [

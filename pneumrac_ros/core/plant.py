@@ -17,6 +17,24 @@ whose velocity crosses zero inside a substep is stopped there. End stops at
 ``dynamics`` below gives the continuous right-hand side f(t, x, u, params) for
 tests and for readers.
 
+Realism (README "Plant realism"; each off by default, and then the plant is the one
+above, operation for operation):
+
+- valve: the spool's null at 5 V + ``valve_null_offset``; four metering paths
+  (``valve.spool_to_paths``) whose area grows as a power of the opening
+  (``valve_area_exponent``), with a clearance leak on each (``valve_leakage_area``) and
+  a different gain per direction (``valve_flow_asymmetry``);
+- supply: the pressure at the valve drops with the flow drawn (``supply_drop``, quadratic
+  in the flow), from the supply flow at the end of the previous substep (a lag of 0.1 ms,
+  far shorter than the line's own);
+- loop: the valve gets the command ``transport_delay_samples`` periods late, resolved to a
+  substep (a fractional delay switches the spool command inside the period);
+- sensors: offsets and scale errors, velocity-channel noise (:mod:`.sensors`), and the
+  whole measured state ``sensor_delay_samples`` samples late;
+- friction: ``friction_model: lugre`` (:class:`.friction.LuGreFriction`): the bristle state
+  z joins Heun's state, advanced by its exact transition at the stage's velocity, and
+  replaces the stiction logic (there is no "stuck").
+
 Speed: one control period (``Plant.advance``: the substeps of spool, chambers,
 piston and analog velocity filter) runs in the C kernel of :mod:`._kernel` when it
 is built, else in the Python methods below; both give the same numbers, bit for bit
@@ -24,6 +42,7 @@ is built, else in the Python methods below; both give the same numbers, bit for 
 """
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -32,7 +51,7 @@ from .config import typed_params
 from .friction import StribeckFriction
 from .gas import PneumaticModel, PneumaticParams
 from .sensors import SensorModel
-from .valve import SpoolDynamics, spool_to_area, voltage_to_spool_command
+from .valve import VOLTAGE_SPAN, SpoolDynamics, spool_to_area, spool_to_paths, voltage_to_spool_command
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +88,23 @@ class PlantParams(PneumaticParams):
     pressure_quantization: float
     velocity_filter_hz: float
     acceleration_filter_hz: float
+    valve_null_offset: float
+    valve_area_exponent: float
+    valve_leakage_area: float
+    valve_flow_asymmetry: float
+    supply_drop: float
+    transport_delay_samples: float
+    sensor_delay_samples: int
+    position_sensor_offset: float
+    position_sensor_gain_error: float
+    pressure_a_sensor_offset: float
+    pressure_a_sensor_gain_error: float
+    pressure_b_sensor_offset: float
+    pressure_b_sensor_gain_error: float
+    velocity_noise_std: float
+    friction_model: str
+    lugre_stiffness: float
+    lugre_damping: float
 
 
 class Plant:
@@ -110,7 +146,18 @@ class Plant:
         self.half = c.half_stroke
         self.g_cos = p.gravity * math.cos(p.theta)
         self.friction = StribeckFriction.from_params(p)
+        self.lugre = p.friction_model == 'lugre'
         self.clamped = p.clamp_rod
+        # realism (README "Plant realism"); all off: the plant of the paper's figures
+        self.null_y = p.valve_null_offset / VOLTAGE_SPAN
+        self.paths = (p.valve_area_exponent != 1.0 or p.valve_leakage_area != 0.0
+                      or p.valve_flow_asymmetry != 0.0 or p.supply_drop != 0.0)
+        self.gain_pos = 1.0 + p.valve_flow_asymmetry
+        self.gain_neg = 1.0 - p.valve_flow_asymmetry
+        # the choked flow of the full opening to atmosphere: supply_drop's reference flow
+        full_flow = m.valve_max_area * m.flow.psi(self.ps, self.patm)
+        self.drop_per_flow2 = p.supply_drop / (full_flow * full_flow)
+        self.delay_substeps = int(round(p.transport_delay_samples * p.physics_substeps))
         if self.kernel is not None:
             self._constants = self.kernel.constants(self)
 
@@ -125,6 +172,12 @@ class Plant:
         self._derive()
         p = self.config
         c = self.cylinder
+        self.z = 0.0                  # LuGre bristle deflection, m
+        self.ps_valve = self.ps       # supply pressure at the valve, Pa abs
+        # spool commands on their way to the valve (transport delay): the null before t = 0
+        null = voltage_to_spool_command(5.0) - self.null_y
+        self._commands = deque([null] * (self.delay_substeps // self.substeps + 1))
+        self._samples = deque()       # measured samples on their way (sensor delay)
         self.k = 0
         self.t = 0.0
         self.x = p.clamp_position if self.clamped else p.initial_position
@@ -139,7 +192,20 @@ class Plant:
         self.spool.reset(0.0)
         self.voltage = 5.0
         self.sensors.reset(self.x, 0.0)
-        self.measured = (0.0,) + self.sensors.sample(self.x, 0.0, self.pa, self.pb)
+        self.measured = (0.0,) + self._sample(self.x, 0.0, self.pa, self.pb)
+
+    def _sample(self, x: float, t: float, pa: float, pb: float) -> tuple[float, ...]:
+        """The sensors' sample at t, or the one of ``sensor_delay_samples`` earlier (the
+        first sample stands in for those before t = 0)."""
+        sample = self.sensors.sample(x, t, pa, pb)
+        n = self.config.sensor_delay_samples
+        if not n:
+            return sample
+        q = self._samples
+        if not q:
+            q.extend([sample] * n)
+        q.append(sample)
+        return q.popleft()
 
     # -- one control period
     def advance(self, voltage: float) -> tuple[float, float, float, float, float, float]:
@@ -152,33 +218,67 @@ class Plant:
             raise ValueError(f'valve voltage must be finite, got {voltage!r}')
         self.voltage = voltage
         y_cmd = voltage_to_spool_command(voltage)
+        if self.null_y:
+            y_cmd -= self.null_y
+        # transport delay of D substeps = n periods and m substeps: the first m substeps of
+        # this period get the command of n + 1 periods ago, the others that of n periods ago
+        early, split = y_cmd, 0
+        if self.delay_substeps:
+            q = self._commands
+            q.append(y_cmd)
+            y_cmd, split = q[1], self.delay_substeps % self.substeps
+            early = q.popleft()
         if self.kernel is not None:
-            self.kernel.advance(self, y_cmd)
+            self.kernel.advance(self, y_cmd, early, split)
         else:
-            self._advance_python(y_cmd)
+            self._advance_python(y_cmd, early, split)
         self.k += 1
         self.t = self.k * self.dt
-        self.measured = (self.t,) + self.sensors.sample(self.x, self.t, self.pa, self.pb)
+        self.measured = (self.t,) + self._sample(self.x, self.t, self.pa, self.pb)
         return self.measured
 
-    def _advance_python(self, y_cmd: float) -> None:
-        """The substeps of one control period with the spool command ``y_cmd`` held."""
+    def _advance_python(self, y_cmd: float, early: float = 0.0, split: int = 0) -> None:
+        """The substeps of one control period with the spool command ``y_cmd`` held (and
+        ``early`` held before it over the first ``split`` substeps)."""
         h = self.h
         k0 = self.k
         m = self.model
+        p = self.config
         for i in range(self.substeps):
             t = (k0 * self.substeps + i) * h
-            area = spool_to_area(self.spool.step(y_cmd), m.valve_max_area, m.valve_dead_band)
-            self._substep(t, h, area)
+            y = self.spool.step(early if i < split else y_cmd)
+            if self.paths:
+                area = spool_to_paths(y, m.valve_max_area, m.valve_dead_band,
+                                      p.valve_area_exponent, p.valve_leakage_area,
+                                      self.gain_pos, self.gain_neg)
+            else:
+                area = spool_to_area(y, m.valve_max_area, m.valve_dead_band)
+            if self.lugre:
+                self._substep_lugre(t, h, area)
+            else:
+                self._substep(t, h, area)
+            if self.paths:
+                self._supply_after(area)
             self.sensors.analog(self.x, t + h)
 
+    def _supply_after(self, paths: tuple[float, float, float, float]) -> None:
+        """The supply pressure at the valve for the next substep, from the flow drawn now."""
+        if self.drop_per_flow2 == 0.0:
+            return
+        q = self.model.supply_flow(paths, self.pa, self.pb, self.ps_valve)
+        self.ps_valve = max(self.ps - self.drop_per_flow2 * q * abs(q), self.patm)
+
     def _pressure_rates(self, x: float, v: float, pa: float, pb: float,
-                        area: float) -> tuple[float, float]:
-        """Eq. 7: (pa', pb') in Pa/s at position x (m), velocity v (m/s), orifice area (m^2)."""
+                        area) -> tuple[float, float]:
+        """Eq. 7: (pa', pb') in Pa/s at position x (m), velocity v (m/s), orifice area (m^2;
+        with the valve's realism on, the four path areas of ``valve.spool_to_paths``)."""
         m = self.model
         c = m.cylinder
         va, vb = c.volumes(x)
-        ma, mb = m.mass_flows(area, pa, pb)
+        if self.paths:
+            ma, mb = m.path_mass_flows(area, pa, pb, self.ps_valve)
+        else:
+            ma, mb = m.mass_flows(area, pa, pb)
         g = m.gamma
         return (g / va * (m.rt * ma - pa * c.area_a * v),
                 g / vb * (m.rt * mb + pb * c.area_b * v))
@@ -249,6 +349,50 @@ class Plant:
             x_new = -self.half
             if v_new < 0.0:
                 v_new, self.stuck = 0.0, True
+        self.x, self.v = x_new, v_new
+
+    def _substep_lugre(self, t: float, h: float, area) -> None:
+        """``_substep`` with LuGre friction: Heun on (x, v, pa, pb), the bristle state z by
+        its exact transition at the stage's velocity; no stiction logic, the end stops as
+        there."""
+        m = self.mass_at(t)
+        fr = self.friction
+        cyl = self.cylinder
+        pa, pb, x, v, z = self.pa, self.pb, self.x, self.v, self.z
+        mg = m * self.g_cos
+        if self.clamped:
+            self.pa, self.pb = self._pressures_at_rest(x, pa, pb, area, h)
+            self.f_friction = cyl.force(self.pa, self.pb, self.patm) + mg
+            self.acc = 0.0
+            return
+        inv_m = 1.0 / m
+        f_app = cyl.force(pa, pb, self.patm) + mg
+        _zd, ff1 = fr.force(v, z)
+        a1 = (f_app - ff1) * inv_m
+        dpa, dpb = self._pressure_rates(x, v, pa, pb, area)
+        x2, v2 = x + h * v, v + h * a1
+        z2 = fr.transition(z, v, h)
+        pa2, pb2 = pa + h * dpa, pb + h * dpb
+        f_app2 = cyl.force(pa2, pb2, self.patm) + mg
+        _zd2, ff2 = fr.force(v2, z2)
+        a2 = (f_app2 - ff2) * inv_m
+        dpa2, dpb2 = self._pressure_rates(x2, v2, pa2, pb2, area)
+        x_new = x + 0.5 * h * (v + v2)
+        v_new = v + 0.5 * h * (a1 + a2)
+        self.z = fr.transition(z, 0.5 * (v + v2), h)
+        self.pa = max(pa + 0.5 * h * (dpa + dpa2), 0.0)
+        self.pb = max(pb + 0.5 * h * (dpb + dpb2), 0.0)
+        self.acc = 0.5 * (a1 + a2)
+        self.f_friction = ff2
+        self.stuck = False
+        if x_new >= self.half:
+            x_new = self.half
+            if v_new > 0.0:
+                v_new = 0.0
+        elif x_new <= -self.half:
+            x_new = -self.half
+            if v_new < 0.0:
+                v_new = 0.0
         self.x, self.v = x_new, v_new
 
     # -- outputs

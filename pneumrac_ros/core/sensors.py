@@ -10,6 +10,14 @@ differentiating filter (30 Hz) applied to the sampled velocity.
 
 Every noise source is off when ``sensor_noise`` is false; a seed fixes the
 random sequence (drawn in blocks, so runs are reproducible and fast).
+
+A bench's sensors also read wrong in ways that are not noise (each off by default, so
+the sensors above are unchanged): an offset and a scale error of the potentiometer
+(on the signal the velocity filter differentiates too) and of each pressure
+transducer, and white noise of the velocity channel itself (``velocity_noise_std``,
+drawn from a stream of its own so the other channels' noise is the same with it or
+without). The sample delay (``sensor_delay_samples``) is the plant's: it holds whole
+samples back.
 """
 
 import math
@@ -73,6 +81,17 @@ class SensorModel:
         self.p_std = p.pressure_noise_std if on else 0.0
         self.p_q = p.pressure_quantization if on else 0.0
         self.seed = p.noise_seed
+        self.vel_std = p.velocity_noise_std if on else 0.0
+        # calibration errors (not noise: on whatever sensor_noise says)
+        self.pos_cal = p.position_sensor_offset != 0.0 or p.position_sensor_gain_error != 0.0
+        self.pos_gain = 1.0 + p.position_sensor_gain_error
+        self.pos_off = p.position_sensor_offset
+        self.p_cal = (p.pressure_a_sensor_offset != 0.0 or p.pressure_a_sensor_gain_error != 0.0
+                      or p.pressure_b_sensor_offset != 0.0 or p.pressure_b_sensor_gain_error != 0.0)
+        self.pa_gain = 1.0 + p.pressure_a_sensor_gain_error
+        self.pa_off = p.pressure_a_sensor_offset
+        self.pb_gain = 1.0 + p.pressure_b_sensor_gain_error
+        self.pb_off = p.pressure_b_sensor_offset
         self.vel = FirstOrderDifferentiator(p.velocity_filter_hz, dt_physics)
         self.acc = FirstOrderDifferentiator(p.acceleration_filter_hz, dt_sample)
         # fixed phases of the mains pick-up, from the seed
@@ -88,13 +107,19 @@ class SensorModel:
         self.rng = np.random.default_rng(self.seed)
         self._noise = None
         self._i = _BLOCK
+        self.vel_rng = np.random.default_rng([self.seed, 1]) if self.vel_std else None
+        self._vel_noise = None
+        self._vi = _BLOCK
         self.velocity = v0
         self.vel.reset(self.signal(x0, t0))
         self.acc.reset(v0)
         self.acc_out = 0.0
 
     def signal(self, x: float, t: float) -> float:
-        """The potentiometer signal in metres: true position plus mains pick-up."""
+        """The potentiometer signal in metres: the true position (as the miscalibrated
+        potentiometer reads it) plus mains pick-up."""
+        if self.pos_cal:
+            x = x * self.pos_gain + self.pos_off
         if self.mains60 == 0.0 and self.mains180 == 0.0:
             return x
         return (x + self.mains60 * math.sin(self.w60 * t + self.ph60)
@@ -112,13 +137,26 @@ class SensorModel:
         self._i += 1
         return row
 
+    def _white_velocity(self) -> float:
+        if self._vi >= _BLOCK:
+            self._vel_noise = self.vel_rng.standard_normal(_BLOCK).tolist()
+            self._vi = 0
+        value = self._vel_noise[self._vi]
+        self._vi += 1
+        return value
+
     def sample(self, x: float, t: float, pa: float, pb: float) -> tuple[float, float, float, float, float]:
         """One sample at time t (s) of the true position x (m) and pressures pa, pb (Pa abs):
         (x, xdot, xddot, pa, pb) as the controller receives them (m, m/s, m/s^2, Pa, Pa)."""
         n = self._white()
         xs = quantize(self.signal(x, t) + self.pos_std * n[0], self.pos_q)
         v = self.velocity
+        if self.vel_std:
+            v = v + self.vel_std * self._white_velocity()
         a = self.acc.update(v)
+        if self.p_cal:
+            pa = pa * self.pa_gain + self.pa_off
+            pb = pb * self.pb_gain + self.pb_off
         pas = quantize(pa + self.p_std * n[1], self.p_q)
         pbs = quantize(pb + self.p_std * n[2], self.p_q)
         return xs, v, a, pas, pbs

@@ -80,3 +80,26 @@ class SpoolDynamics:
             y_new, yd_new = -1.0, max(yd_new, 0.0)
         self.y, self.yd = y_new, yd_new
         return y_new
+
+
+def spool_to_paths(y: float, max_area: float, dead_band: float, exponent: float, leak: float,
+                   gain_pos: float, gain_neg: float) -> tuple[float, float, float, float]:
+    """The four metering areas (m^2) of a real valve at the normalised spool position ``y``:
+    (supply -> a, a -> exhaust, supply -> b, b -> exhaust).
+
+    Beyond the dead band a path opens as ``max_area * frac ** exponent`` (``frac``: the
+    opening beyond the dead band as a fraction of what is left of the travel, as in
+    :func:`spool_to_area`), times ``gain_pos`` for the paths a positive spool opens
+    (supply -> a, b -> exhaust) and ``gain_neg`` for the others; every path, open or
+    closed, leaks through the spool clearance with the area ``leak``. With exponent 1,
+    no leak and unit gains the open pair is :func:`spool_to_area`'s area.
+    """
+    a = abs(y)
+    if a <= dead_band:
+        return leak, leak, leak, leak
+    frac = min((a - dead_band) / (1.0 - dead_band), 1.0)
+    if y > 0.0:
+        opening = max_area * frac ** exponent * gain_pos
+        return leak + opening, leak, leak, leak + opening
+    opening = max_area * frac ** exponent * gain_neg
+    return leak, leak + opening, leak + opening, leak

@@ -151,6 +151,9 @@ class DeviceEmulator:
         self.period_us = 1e6 * self.period
         p['rate_hz'] = p['rate_hz'] * self.substeps
         p['physics_substeps'] = 1
+        # the plant's delays count its samples: here each physics step is one
+        p['transport_delay_samples'] = p['transport_delay_samples'] * self.substeps
+        p['sensor_delay_samples'] = p['sensor_delay_samples'] * self.substeps
         self.plant = Plant(p)
         self.cal = calibration
         self.bridge = bridge
