@@ -18,6 +18,13 @@ Definitions (every choice the paper leaves open is made here, once):
   0.5 s of the step; the largest over the steps. Steps shorter than 1 s are left
   out, the last included (their 0.5 s window would hold the transient, not a
   steady state). None when ``r`` has no jumps (a sine).
+- ``steady_state_error_p95_mm``: the same windows, the 95th percentile of ``|xm - x|``
+  in each (linear interpolation between order statistics, numpy's default); the largest
+  over the steps. A mean hides a hold that hunts or sits off half the time; this does not.
+- ``position_error_true_mm``: the same windows, the mean of ``|r - x_true|`` with x_true
+  from /pneumrac/plant/truth (a simulator's noise-free position: what the axis really
+  did, sensor offsets and noise included in the error); the largest over the steps.
+  None where the truth topic is absent (a real axis, a bag recorded without it).
 - ``rise_time_s``: for each step, the 10-90 % rise time of ``x`` between the
   step's start level (``r`` before the jump) and its target (``r`` after): the
   time from the first crossing of 10 % to the first crossing of 90 % after it,
@@ -67,7 +74,7 @@ JUMP_RANGE_FRACTION = 0.05
 JUMP_MEDIAN_FACTOR = 10.0
 
 METRIC_KEYS = (
-    'steady_state_error_mm', 'rise_time_s', 'overshoot_mm',
+    'steady_state_error_mm', 'steady_state_error_p95_mm', 'position_error_true_mm', 'rise_time_s', 'overshoot_mm',
     'tracking_error_max_mm', 'tracking_error_rms_mm', 'force_tracking_rms_n',
     'valve_chatter', 'fv_hat', 'fcpos_hat', 'fcneg_hat', 'duration_s', 'samples',
 )
@@ -221,6 +228,21 @@ def _step_windows(steps, t_end):
     return out
 
 
+def _hold_windows(steps, t, e):
+    """The finite values of ``e(t)`` in the last STEADY_WINDOW_S of each step that lasts
+    MIN_STEP_S or more (the last step ending at the last sample): one array a step."""
+    out = []
+    for ts, stop, _r0, _r1, last in _step_windows(steps, float(t[-1])):
+        if stop - ts < MIN_STEP_S:
+            continue
+        sel = (t >= stop - STEADY_WINDOW_S) & ((t <= stop) if last else (t < stop))
+        v = e[sel]
+        v = v[np.isfinite(v)]
+        if v.size:
+            out.append(v)
+    return out
+
+
 def _first_crossing(t, p, level):
     """First time p(t) reaches ``level`` (interpolated), or None."""
     idx = np.flatnonzero(p >= level)
@@ -277,7 +299,8 @@ def compute_metrics(arrays):
 
     # -- reference structure ---------------------------------------------------------
     steps = find_steps(ref[0], ref[1]) if ref is not None else []
-    step_keys = ('steady_state_error_mm', 'rise_time_s', 'overshoot_mm')
+    step_keys = ('steady_state_error_mm', 'steady_state_error_p95_mm', 'position_error_true_mm',
+                 'rise_time_s', 'overshoot_mm')
     tracking_keys = ('tracking_error_max_mm', 'tracking_error_rms_mm')
 
     # e = |xm - x| at paired times; pair_why says why there is none.
@@ -321,25 +344,30 @@ def compute_metrics(arrays):
                 result['overshoot_mm'] = _float(max(overs))
             else:
                 note(('overshoot_mm',), 'no state samples during any step')
+        hold_keys = ('steady_state_error_mm', 'steady_state_error_p95_mm')
         if paired is None:
-            note(('steady_state_error_mm',), pair_why)
+            note(hold_keys, pair_why)
         else:
             te, e = paired
-            means = []
-            for ts, stop, _r0, _r1, last in _step_windows(steps, float(te[-1])):
-                if stop - ts < MIN_STEP_S:
-                    continue
-                lo = stop - STEADY_WINDOW_S
-                sel = (te >= lo) & ((te <= stop) if last else (te < stop))
-                v = e[sel]
-                v = v[np.isfinite(v)]
-                if v.size:
-                    means.append(float(np.mean(v)) * MM)
-            if means:
-                result['steady_state_error_mm'] = _float(max(means))
+            windows = _hold_windows(steps, te, e)
+            if windows:
+                result['steady_state_error_mm'] = _float(max(np.mean(v) for v in windows) * MM)
+                result['steady_state_error_p95_mm'] = _float(
+                    max(np.percentile(v, 95.0) for v in windows) * MM)
             else:
-                note(('steady_state_error_mm',),
-                     f'no step lasted {MIN_STEP_S:g} s (too short to settle)')
+                note(hold_keys, f'no step lasted {MIN_STEP_S:g} s (too short to settle)')
+        if contract.PLANT_TRUTH not in arrays:
+            note(('position_error_true_mm',), absent(contract.PLANT_TRUTH)
+                 + ' (a simulator\'s noise-free position)')
+        else:
+            tt, xt = _columns(arrays, contract.PLANT_TRUTH, 'x')
+            tr, rr, xtrue = _pair(ref[0], ref[1], tt, xt)
+            windows = _hold_windows(steps, tr, np.abs(rr - xtrue)) if tr.size else []
+            if windows:
+                result['position_error_true_mm'] = _float(max(np.mean(v) for v in windows) * MM)
+            else:
+                note(('position_error_true_mm',), 'the truth and the reference do not overlap in '
+                     f'a step of {MIN_STEP_S:g} s or more')
 
     # -- tracking error -------------------------------------------------------------------
     if paired is None:

@@ -296,6 +296,11 @@ class _Panels:
             ax.plot([], [], color='k', ls='--', lw=0.8, label=f'paper: within {bound:g} mm')
         if ylim:
             ax.set_ylim(-ylim, ylim)
+        if band:
+            text = _hold_summary(run.data)
+            if text:
+                ax.text(0.01, 0.02, text, transform=ax.transAxes, fontsize=7, va='bottom',
+                        bbox=dict(facecolor='white', alpha=0.8, lw=0))
         _style(ax, title, 'error $x_m - x$ (mm)')
         ax.legend(fontsize=7, loc='upper right')
         self._finish(ax, False, (run.t0, run.t1))
@@ -377,6 +382,19 @@ def _step_views(run):
     top = max(ups, key=lambda p: (p[2], p[1] - p[0] >= 1.0, p[0]))
     bottom = min(downs, key=lambda p: (p[2], -(p[1] - p[0] >= 1.0), -p[0]))
     return zoom, last_part(top), top[2], last_part(bottom), bottom[2]
+
+
+def _hold_summary(data):
+    """The worst hold's steady-state figures (metrics.py) as a line or two, or ''."""
+    from .metrics import compute_metrics
+    m = compute_metrics(data.arrays)
+    if m['steady_state_error_mm'] is None:
+        return ''
+    text = (f'worst hold, last 0.5 s: mean |e| {m["steady_state_error_mm"]:.3f} mm, '
+            f'p95 {m["steady_state_error_p95_mm"]:.3f} mm')
+    if m['position_error_true_mm'] is not None:
+        text += f'\ntrue position: mean |r - x| {m["position_error_true_mm"]:.3f} mm'
+    return text
 
 
 def _steady_error_ylim(run, band):

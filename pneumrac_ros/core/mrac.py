@@ -99,6 +99,9 @@ class MracParams:
     takeover_velocity: float
     takeover_acceleration: float
     takeover_tolerance: float
+    adapt_gate: str
+    adapt_step_jump: float
+    rest_integral_release: bool
     extended: bool = field(init=False)
     symmetric: bool = field(init=False)
     weight: float = field(init=False)
@@ -204,6 +207,7 @@ class MracController:
         step restarts the reference model at the measured position, at rest."""
         self.started = False
         self.integral = 0.0
+        self.gate_armed = False      # adapt_gate 'step': a step's transient is under way
         self.last: MracOutput | None = None
         self.tracker: Tracker | None = None   # the take-over's reference until it is on r
 
@@ -262,6 +266,8 @@ class MracController:
                 self.tracker = None
             else:
                 r, r_dot = r_now, self.tracker.v
+        if dt > 0.0 and abs(r - self._r_prev) > p.adapt_step_jump:
+            self.gate_armed = True
         self._r_prev = r
         mass = p.mass
         xm, xmd = m.xm, m.xm_dot
@@ -278,6 +284,8 @@ class MracController:
             friction = self.fv_hat * xdot + self.fcpos_hat * s1 + self.fcneg_hat * s2
         if p.extended:
             self._integrate_at_rest(dt, xdot, xmd, e)
+            if self.gate_armed and abs(r - xm) <= p.adapt_error_max and abs(e) <= p.adapt_error_max:
+                self.gate_armed = False   # the model has arrived and the piston with it
         fd = mass * (xmdd + p.kv * ed + p.kp * e) - p.weight + friction + self.integral
         jerk = m.jerk(r_dot, xmdd)
         fd_dot = mass * (jerk + p.kv * (xmdd - xddot) + p.kp * ed) + self.fv_hat * xddot
@@ -306,7 +314,12 @@ class MracController:
         vr = p.rest_velocity
         if abs(xm_dot) >= vr:
             self.integral = 0.0
-        elif abs(xdot) < vr and p.rest_integral_gain > 0.0:
+        elif abs(xdot) >= vr:
+            if p.rest_integral_release:
+                # broke away: sliding friction is Coulomb, the integral's static excess would
+                # carry the piston past the target (stick-slip hunting)
+                self.integral = 0.0
+        elif p.rest_integral_gain > 0.0:
             if e * self.integral < 0.0 and p.rest_integral_reset:
                 # the piston crossed the target: a wound-up integral would push it
                 # on and start a stick-slip hunt; restart from zero (Clegg-style reset)
@@ -320,9 +333,11 @@ class MracController:
         if self.hold:  # the node's watchdog: a safety hold in every variant
             return
         extended = p.extended
-        if extended and (p.freeze_adaptation or abs(e1) < p.e1_dead_zone
-                         or abs(e) > p.adapt_error_max):
-            return
+        if extended:
+            if abs(e) > p.adapt_error_max and (p.adapt_gate == 'always' or self.gate_armed):
+                return
+            if p.freeze_adaptation or abs(e1) < p.e1_dead_zone:
+                return
         k = dt * e1 / p.mass
         self.fv_hat += p.gamma1 * xdot * k
         if p.symmetric:

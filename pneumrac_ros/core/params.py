@@ -408,6 +408,19 @@ MRAC_PARAMS = [
        lo=0.0, lo_open=True, hi=50.0),
     _p('takeover_tolerance', 0.001, 'Take-over: a gap to the reference below this needs no move (the '
        'reference model closes it smoothly)', 'm', lo=0.0, hi=0.1),
+    # -- robustness on plants that differ from the model (README, "What the controller does")
+    _p('adapt_gate', 'step', "Extended: when adapt_error_max holds the adaptation. 'always': "
+       "whenever |e| exceeds it; 'step': from a jump of r (more than adapt_step_jump in one "
+       'sample) until both the model and the piston are within it of r: the flow-limited transient '
+       'of a step, not a '
+       'large error on a smooth reference, which is friction the estimates have yet to learn', '',
+       choices=('always', 'step')),
+    _p('adapt_step_jump', 0.001, "Extended, adapt_gate 'step': a change of r larger than this in one "
+       'sample is a step', 'm', lo=0.0, lo_open=True, hi=1.0),
+    _p('rest_integral_release', True, 'Extended: when the piston breaks away while the model is at '
+       'rest (|x\'| reaches rest_velocity), the at-rest integral is released (set to zero): it '
+       'held the static friction, which sliding friction no longer needs, and kept it pushing '
+       'would carry the piston past the target into stick-slip hunting', ''),
 ]
 
 REFERENCE_PARAMS = [

@@ -89,30 +89,37 @@ def apply_overrides(values: Mapping[str, Mapping[str, object]],
 
 
 def _run_point(task):
-    """One run in a worker: (values, overrides, duration) -> RunResult."""
+    """One run in a worker: (values, overrides, duration, measure) -> RunResult."""
     from ..analysis import compute_metrics
     from ..core import runner
-    values, overrides, duration = task
+    values, overrides, duration, measure = task
     t0 = time.perf_counter()
     try:
-        metrics = compute_metrics(runner.run(values, duration=duration))
+        metrics = (measure or compute_metrics)(runner.run(values, duration=duration))
     except (PneumracError, ArithmeticError) as err:
         return RunResult(overrides, None, f'{type(err).__name__}: {err}', time.perf_counter() - t0)
     return RunResult(overrides, metrics, '', time.perf_counter() - t0)
 
 
 def sweep(scenario: str, points: Iterable[Mapping[str, object]], *, duration: float | None = None,
-          params_file: str | None = None, jobs: int | None = None) -> list[RunResult]:
+          params_file: str | None = None, jobs: int | None = None,
+          overlays: Sequence[str] = (), measure=None) -> list[RunResult]:
     """Run ``scenario`` (overlaid on ``params_file``, default config/paper.yaml) once per
     point of ``points`` (override dicts), ``duration`` s each (default: the scenario's), in
     ``jobs`` worker processes (default: the CPU count; 1: in this process). Returns one
-    :class:`RunResult` per point, in order."""
+    :class:`RunResult` per point, in order. ``overlays``: params files applied after the
+    scenario (config/hardware.yaml, say). ``measure``: a module-level function of the run's
+    arrays that returns its metrics (default: :func:`~pneumrac_ros.analysis.compute_metrics`)."""
     from ..core import params as P
-    base, _ = P.scenario_params(scenario, params_file)
+    if overlays:
+        files = [params_file or P.config_path('paper.yaml'), P.scenario_path(scenario), *overlays]
+        base = P.load_params(files)
+    else:
+        base, _ = P.scenario_params(scenario, params_file)
     points = [dict(p) for p in points]
     if duration is not None and not duration > 0:
         raise SweepError(f'duration must be > 0 s, got {duration!r}')
-    tasks = [(apply_overrides(base, p), p, duration) for p in points]   # all checked first
+    tasks = [(apply_overrides(base, p), p, duration, measure) for p in points]   # all checked first
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
     if jobs == 1:
         return [_run_point(t) for t in tasks]
