@@ -57,3 +57,8 @@
 /**/mrac_controller:
   ros__parameters:
     kv: 100.0
+# The same 1-3 ms of sample and transport delay make the force law's feed-forward of the
+# measured acceleration (the x'' terms of fd_dot) a 40 Hz limit cycle of the force loop on
+# some plants of the README's tolerance table (benchmarks/robustness.py): on a real axis the
+# desired force's rate comes from the reference model alone.
+    fd_dot_acceleration: false

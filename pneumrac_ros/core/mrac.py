@@ -102,6 +102,7 @@ class MracParams:
     adapt_gate: str
     adapt_step_jump: float
     rest_integral_release: bool
+    fd_dot_acceleration: bool
     extended: bool = field(init=False)
     symmetric: bool = field(init=False)
     weight: float = field(init=False)
@@ -288,7 +289,10 @@ class MracController:
                 self.gate_armed = False   # the model has arrived and the piston with it
         fd = mass * (xmdd + p.kv * ed + p.kp * e) - p.weight + friction + self.integral
         jerk = m.jerk(r_dot, xmdd)
-        fd_dot = mass * (jerk + p.kv * (xmdd - xddot) + p.kp * ed) + self.fv_hat * xddot
+        if p.extended and not p.fd_dot_acceleration:
+            fd_dot = mass * (jerk + p.kv * xmdd + p.kp * ed)
+        else:
+            fd_dot = mass * (jerk + p.kv * (xmdd - xddot) + p.kp * ed) + self.fv_hat * xddot
         out = MracOutput(fd, fd_dot, xm, xmd, xmdd, e, ed, e1,
                          self.fv_hat, self.fcpos_hat,
                          self.fcpos_hat if symmetric else self.fcneg_hat)

@@ -378,7 +378,7 @@ MRAC_PARAMS = [
        'F_cpos^ - F_cneg^ stays free. A negative mean is a relay pushing along the velocity that '
        'sustains a limit cycle (benchmarks/command_gaps.py); asymmetric model only; fc_min (-40) turns it '
        'off', 'N'),
-    _p('e1_dead_zone', 2.0e-4, 'Extended: no adaptation while |e1| is below this (sensor noise)', 'm/s',
+    _p('e1_dead_zone', 4.0e-3, 'Extended: no adaptation while |e1| is below this (sensor noise)', 'm/s',
        lo=0.0),
     _p('adapt_error_max', 0.002, 'Extended: no adaptation while |e| exceeds this: a large model-following '
        'error during a fast transient comes from the flow-limited valve, not from friction', 'm',
@@ -421,6 +421,11 @@ MRAC_PARAMS = [
        'rest (|x\'| reaches rest_velocity), the at-rest integral is released (set to zero): it '
        'held the static friction, which sliding friction no longer needs, and kept it pushing '
        'would carry the piston past the target into stick-slip hunting', ''),
+    _p('fd_dot_acceleration', True, "Extended: the rate of the desired force (fd_dot, the force "
+       "law's feed-forward) carries the measured acceleration (M kv x'' and F_v^ x''), as the "
+       "derivative of Eq. 20 does; false: the reference model's terms only, so the force law "
+       'does not differentiate a lagged, noisy acceleration (a 40 Hz limit cycle of the force '
+       'loop with 2-3 ms of loop delay)', ''),
 ]
 
 REFERENCE_PARAMS = [
