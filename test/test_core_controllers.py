@@ -281,7 +281,7 @@ def test_mean_coulomb_projection_keeps_the_offset():
                                        **over))
         c.step(0.0, 0.0, 0.0, 0.0, 0.0)
         c.model.xm_dot = 0.05
-        c.step(1e-3, -0.0001, 0.05, 0.0, 0.0)  # moving, adapting (gains 0: only projection acts)
+        c.step(1e-3, -0.0005, 0.05, 0.0, 0.0)  # moving, adapting (gains 0: only projection acts)
         return c.fcpos_hat, c.fcneg_hat
     assert_allclose(after_one_step(-8.0, -40.0), (16.0, -16.0))          # mean 0, offset 32 N kept
     assert_allclose(after_one_step(-8.0, -40.0, fc_mean_min=1.0), (17.0, -15.0))
@@ -290,7 +290,7 @@ def test_mean_coulomb_projection_keeps_the_offset():
     assert_allclose(after_one_step(39.0, -40.0, fc_max=39.0, fc_mean_min=0.5), (39.0, -38.0))
     c = MracController(mrac_params(coulomb_model='symmetric', fcpos_hat0=-5.0, gamma2=0.0))
     c.step(0.0, 0.0, 0.0, 0.0, 0.0)
-    c.step(1e-3, -0.0001, 0.05, 0.0, 0.0)
+    c.step(1e-3, -0.0005, 0.05, 0.0, 0.0)
     assert c.fcpos_hat == -5.0                         # the symmetric ablation is left to fc_min
     with pytest.raises(P.ParameterError):
         P.validate('mrac_controller', dict(P.defaults('mrac_controller'), fc_mean_min=50.0))

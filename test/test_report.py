@@ -41,14 +41,17 @@ def test_report_no_ros_two_short_scenarios(tmp_path, capsys):
     md = (out / 'report.md').read_text()
     header, body = _table(md)
     assert header == ['experiment', 'paper', 'offline paper variant', 'offline extended',
-                      'ROS (lockstep, separate processes)']
+                      'offline, bench plant', 'ROS (lockstep, separate processes)']
     assert len(body) == len(EXPERIMENTS)
     rows = {e: next(v for k, v in body.items() if k.startswith(e)) for e in EXPERIMENTS}
     step = rows['60 mm step']
     assert 'steady-state error < 0.05 mm' in step[1]
     assert step[2] == 'step_60mm_paper: not selected'
     assert step[3].startswith('steady-state error ') and 'rise time' in step[3]
-    assert step[4] == 'not run (--no-ros)'
+    # the bench plant's column: step_60mm on config/bench.yaml, measured the same way
+    assert step[4].startswith('steady-state error ') and '(p95 ' in step[4] and 'true ' in step[4]
+    assert step[5] == 'not run (--no-ros)'
+    assert (out / 'bags' / 'bench' / 'step_60mm').is_dir()
     assert rows['force tracking'][3].startswith('1 Hz: force error RMS ')
     assert 'force_20hz: not selected' in rows['force tracking'][3]
     assert rows['0.5 Hz sine'][3] == 'sine_0p5hz: not selected'
@@ -72,6 +75,8 @@ def test_report_no_ros_two_short_scenarios(tmp_path, capsys):
     assert set(step_run['offline']['metrics']) == set(METRIC_KEYS) | {'missing'}
     assert step_run['offline']['metrics']['duration_s'] == pytest.approx(3.0)
     assert step_run['ros'] == {'status': 'not run', 'reason': '--no-ros'}
+    assert step_run['bench']['status'] == 'ok'
+    assert doc['scenarios']['force_1hz']['bench']['status'] == 'not run'
     assert doc['plant_sim']['moving_mass'] == 1.05
     # The numbers are the recorded bag's: analysing it again gives the same.
     bag = out / step_run['offline']['bag']

@@ -38,7 +38,10 @@ FIGURE_OF = {
 MAIN_FIGURES = ('step_60mm', 'sine_0p5hz', 'step_60mm_payload')
 
 ROS_COLUMN = 'ROS (lockstep, separate processes)'
-COLUMNS = ('paper', 'offline paper variant', 'offline extended', ROS_COLUMN)
+BENCH_COLUMN = 'offline, bench plant'
+COLUMNS = ('paper', 'offline paper variant', 'offline extended', BENCH_COLUMN, ROS_COLUMN)
+#: The scenarios also run on the bench plant (config/bench.yaml) for BENCH_COLUMN.
+BENCH_SCENARIOS = ('step_60mm', 'sine_1hz', 'step_60mm_payload')
 
 
 # ----------------------------------------------------------------------------- analysis
@@ -118,10 +121,19 @@ def _cell_force(runs, name):
     return f'{label}: force error RMS {_f(m["force_tracking_rms_n"], 3, "N")}'
 
 
+def _steady(m):
+    """'steady-state error A mm (p95 B mm[, true C mm])' of one run's metrics."""
+    text = (f'steady-state error {_f(m["steady_state_error_mm"], 3, "mm")} '
+            f'(p95 {_f(m.get("steady_state_error_p95_mm"), 3, "mm")}')
+    if m.get('position_error_true_mm') is not None:
+        text += f', true {_f(m["position_error_true_mm"], 3, "mm")}'
+    return text + ')'
+
+
 @_per_run
 def _cell_step(runs, name):
     m = runs[name]['metrics']
-    return (f'steady-state error {_f(m["steady_state_error_mm"], 3, "mm")}, rise time '
+    return (f'{_steady(m)}, rise time '
             f'{_f(m["rise_time_s"], 3, "s")}, overshoot {_f(m["overshoot_mm"], 3, "mm")}, '
             f'chatter {_f(m["valve_chatter"], 3, "V")} RMS')
 
@@ -144,7 +156,7 @@ def _cell_payload(runs, name, base, tracking=False):
     m = runs[name]['metrics']
     b = _base_metrics(runs, base.get(name))
     head = (f'tracking error max {_f(m["tracking_error_max_mm"], 3, "mm")}' if tracking else
-            f'steady-state error {_f(m["steady_state_error_mm"], 3, "mm")}')
+            _steady(m))
     pos = _shift(b['fcpos_hat'] if b else None, m['fcpos_hat'])
     neg = _shift(b['fcneg_hat'] if b else None, m['fcneg_hat'])
     against = f' (vs {base[name]})' if b else ''
@@ -235,7 +247,7 @@ def _metric_table(results, order):
         return str(v)
 
     for name in order:
-        for column in ('offline', 'ros'):
+        for column in ('offline', 'bench', 'ros'):
             run = results[name].get(column, {})
             if run.get('status') != 'ok':
                 continue
@@ -272,6 +284,10 @@ def _write_markdown(out, results, rows, order, plant_lines, command, ros_status,
         '- **offline paper variant**: the published law and gains (`*_paper` scenarios: '
         'variant paper, Table 3 gains as printed, u_eq at gamma = 1).',
         '- **offline extended**: the project\'s default law (the scenarios without `_paper`).',
+        f'- **{BENCH_COLUMN}**: {", ".join(BENCH_SCENARIOS)} on a plant that differs from the '
+        'controllers\' model as a real bench does (config/bench.yaml: valve, supply, chambers, '
+        'friction, sensors, loop delay), with the controllers as on a real axis '
+        '(config/hardware.yaml\'s controller settings over paper.yaml\'s).',
         f'- **{ROS_COLUMN}**: the same scenarios on the ROS 2 nodes, lockstep. {ros_status}',
         '',
         f'Generated {time.strftime("%Y-%m-%d %H:%M:%S")} on {platform.node() or "?"}, '
@@ -284,10 +300,12 @@ def _write_markdown(out, results, rows, order, plant_lines, command, ros_status,
     ]
     for row in rows:
         cells = [f'{row["experiment"]} ({row["figure"]})', row['paper'],
-                 row['offline paper variant'], row['offline extended'], row[ROS_COLUMN]]
+                 row['offline paper variant'], row['offline extended'], row[BENCH_COLUMN],
+                 row[ROS_COLUMN]]
         lines.append('| ' + ' | '.join(_md_escape(c) for c in cells) + ' |')
     lines += ['', 'Steady-state error: mean |x_m - x| over the last 0.5 s of each step, worst '
-              'step. Tracking error: |x_m - x| after the first period. Chatter: RMS of the '
+              'step (p95: its 95th percentile there; true: mean |r - x_true| from the plant\'s '
+              'truth). Tracking error: |x_m - x| after the first period. Chatter: RMS of the '
               'valve voltage above 50 Hz. Estimate spread: max - min over the second half of '
               'the run. See `pneumrac_ros/analysis/metrics.py` for every definition.', '',
               '## Every run', '']
@@ -331,6 +349,8 @@ def _side_by_side(results, names, ros_global):
     """The rows of the side-by-side table (design.md section 6) from the runs' results."""
     selected = set(names)
     offline = {n: results[n]['offline'] for n in names}
+    bench = {n: results[n].get('bench', {'status': 'not run', 'reason': 'not asked for'})
+             for n in names}
     ros_runs = {n: results[n]['ros'] for n in names}
     rows = []
     for row in _rows():
@@ -342,6 +362,9 @@ def _side_by_side(results, names, ros_global):
                                            lambda n: 'failed: ' + offline[n].get('reason', '')),
             'offline extended': _cell(row, row['extended'], offline, selected,
                                       lambda n: 'failed: ' + offline[n].get('reason', '')),
+            BENCH_COLUMN: _cell(row, [n for n in row['extended'] if n in BENCH_SCENARIOS], bench,
+                                selected, lambda n: (f'{bench[n]["status"]}: '
+                                                     f'{bench[n].get("reason", "")}')),
         }
         ros_names = [n for n in scen if n in selected]
         ros_ok = [n for n in ros_names if ros_runs[n].get('status') == 'ok']
@@ -402,6 +425,7 @@ def write_report(out, results, names, *, command, ros, ros_status, ros_global, d
         'scenarios': {n: {'description': results[n]['description'],
                           'overlay': results[n]['overlay'],
                           'offline': rel_paths(results[n]['offline']),
+                          'bench': rel_paths(results[n].get('bench', {'status': 'not run'})),
                           'ros': rel_paths(results[n]['ros'])} for n in names},
         'plant_sim': plant,
     }
@@ -419,4 +443,4 @@ def _json_default(value):
     raise TypeError(f'not JSON serialisable: {type(value).__name__}')
 
 
-__all__ = ['COLUMNS', 'FIGURE_OF', 'ROS_COLUMN', 'analyse_bag', 'write_report', 'x_difference_mm']
+__all__ = ['BENCH_COLUMN', 'BENCH_SCENARIOS', 'COLUMNS', 'FIGURE_OF', 'ROS_COLUMN', 'analyse_bag', 'write_report', 'x_difference_mm']

@@ -360,14 +360,18 @@ class MracController:
 
         (F_cpos^ + F_cneg^)/2 is the friction that opposes motion in both directions;
         (F_cpos^ - F_cneg^)/2 is a constant offset (an unmodelled gravity load, section
-        5.3) and stays free. An oscillation about a model at rest (e' = -x') drives both
-        estimates down through Eq. 36 (sat1 e1 and sat2 e1 ~ -|x'|), and a negative mean
-        turns the feed-forward into a relay that pushes along the velocity and sustains
-        the oscillation (benchmarks/command_gaps.py). The mean is projected onto
-        >= fc_mean_min by shifting both estimates equally (the Euclidean projection onto
-        the half-plane, gamma2 = gamma3), so the offset is kept. The symmetric model (the
-        ablation of section 4) is left to fc_min: its one parameter has to carry the
-        offset too, and roaming is what that ablation shows.
+        5.3). An oscillation about a model at rest (e' = -x') drives both estimates down
+        through Eq. 36 (sat1 e1 and sat2 e1 ~ -|x'|), and a negative mean turns the
+        feed-forward into a relay that pushes along the velocity and sustains the
+        oscillation (benchmarks/command_gaps.py). The mean is projected onto
+        >= fc_mean_min, in the metric of the Lyapunov function of Eq. 30 (a~' Gamma^-1 a~):
+        the point of the half-plane nearest in that metric moves F_cpos^ by
+        2 d gamma2 / (gamma2 + gamma3) and F_cneg^ by 2 d gamma3 / (gamma2 + gamma3) for a
+        deficit d of the mean, so V does not grow (the projection's usual guarantee). With
+        gamma2 = gamma3 (paper.yaml) both move by d and the offset is kept exactly; with
+        one gain zero that estimate is not adapted and stays, the other carries it all. The
+        symmetric model (the ablation of section 4) is left to fc_min: its one parameter
+        has to carry the offset too, and roaming is what that ablation shows.
         """
         p = self.config
         if p.symmetric:
@@ -376,8 +380,14 @@ class MracController:
         deficit = lo - 0.5 * (self.fcpos_hat + self.fcneg_hat)
         if deficit <= 0.0:
             return
+        g2, g3 = p.gamma2, p.gamma3
+        if g2 == g3:
+            dp = dn = deficit
+        else:
+            dp = 2.0 * deficit * g2 / (g2 + g3)
+            dn = 2.0 * deficit * g3 / (g2 + g3)
         hi = p.fc_max
-        fcp, fcn = self.fcpos_hat + deficit, self.fcneg_hat + deficit
+        fcp, fcn = self.fcpos_hat + dp, self.fcneg_hat + dn
         if fcp > hi:
             fcp, fcn = hi, fcn + (fcp - hi)
         elif fcn > hi:

@@ -13,7 +13,8 @@ from ..argtypes import positive_float, positive_int
 def cmd_report(args):
     from .report import make_report
     path = make_report(out=args.out, scenarios=args.scenarios, ros=args.ros,
-                       duration=args.duration, jobs=args.jobs, overwrite=args.overwrite)
+                       duration=args.duration, jobs=args.jobs, overwrite=args.overwrite,
+                       bench=args.bench)
     print(f'report: {path}')
     return 0
 
@@ -51,6 +52,9 @@ def register(subparsers):
     p.add_argument('--jobs', **_JOBS)
     p.add_argument('--overwrite', action='store_true',
                    help="replace the bags of an earlier report in DIR")
+    p.add_argument('--bench', action=argparse.BooleanOptionalAction, default=True,
+                   help='also run step_60mm, sine_1hz and step_60mm_payload offline on the bench '
+                        'plant (config/bench.yaml) for the bench column (default: on)')
     p.set_defaults(func=cmd_report)
 
     p = subparsers.add_parser(

@@ -4,6 +4,9 @@ For every scenario (default: all of config/scenarios) :func:`make_report`
 
 1. runs it offline (:func:`pneumrac_ros.core.runner.run`, one process) and writes
    the bag ``DIR/bags/offline/NAME`` (:func:`pneumrac_ros.bags.write_arrays`);
+   Those of :data:`~pneumrac_ros.analysis.report.BENCH_SCENARIOS` also run on the bench
+   plant (``bench``: config/bench.yaml and the controllers of config/hardware.yaml after
+   the scenario) into ``DIR/bags/bench/NAME``, for the report's bench column;
 2. when ``ros`` is on and ROS is there, runs it again on the ROS nodes (separate
    processes, lockstep) through ``pneumrac_ros.experiments.processes.run_scenario_to_bag
    (scenario, bag_dir, duration) -> bag path`` into ``DIR/bags/ros/NAME``; if that
@@ -27,7 +30,12 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from .. import bags
-from ..analysis.report import FIGURE_OF, analyse_bag, write_report, x_difference_mm
+from ..analysis.report import (BENCH_SCENARIOS, FIGURE_OF, analyse_bag, write_report,
+                               x_difference_mm)
+
+#: What the bench column runs after the scenario (config/ files): the plant of a real bench,
+#: the controllers as on a real axis.
+BENCH_FILES = ('bench.yaml', 'hardware.yaml')
 from ..core.errors import PneumracError
 
 
@@ -71,14 +79,19 @@ def _scenario_text(name):
 
 # ----------------------------------------------------------------------------- runs
 
-def run_offline(name, bag, duration=None, figure_dir=None, figure=None):
+def run_offline(name, bag, duration=None, figure_dir=None, figure=None, extra=()):
     """One offline experiment: run, write the bag, read it back, analyse, plot (a JSON dict).
+    ``extra``: params files (names in config/) applied after the scenario.
 
     Module-level so that a process pool can call it.
     """
     from ..core import params as P
     from ..core import runner
-    values, _files = P.scenario_params(name)
+    if extra:
+        values = P.load_params([P.config_path('paper.yaml'), P.scenario_path(name),
+                                *(P.config_path(f) for f in extra)])
+    else:
+        values, _files = P.scenario_params(name)
     t0 = time.perf_counter()
     arrays = runner.run(values, duration=duration)
     sim_wall = time.perf_counter() - t0
@@ -127,13 +140,16 @@ def _command(args_view):
     parts.append('--ros' if args_view['ros'] else '--no-ros')
     if args_view['duration'] is not None:
         parts += ['--duration', f'{args_view["duration"]:g}']
+    if not args_view.get('bench', True):
+        parts.append('--no-bench')
     return ' '.join(shlex.quote(p) for p in parts)
 
 
 # ----------------------------------------------------------------------------- the report
 
-def _prepare_out(out, names, ros, overwrite):
+def _prepare_out(out, names, ros, overwrite, bench=()):
     targets = [out / 'bags' / 'offline' / n for n in names]
+    targets += [out / 'bags' / 'bench' / n for n in bench]
     if ros:
         targets += [out / 'bags' / 'ros' / n for n in names]
     existing = [t for t in targets if t.exists()]
@@ -148,14 +164,17 @@ def _prepare_out(out, names, ros, overwrite):
             raise ReportError(f'{t}: exists and is not a bag; remove it yourself')
     for sub in ('offline', 'ros') if ros else ('offline',):
         (out / 'bags' / sub).mkdir(parents=True, exist_ok=True)
+    if bench:
+        (out / 'bags' / 'bench').mkdir(parents=True, exist_ok=True)
 
 
 def make_report(out='report', scenarios=None, ros=True, duration=None, jobs=None,
-                overwrite=False, log=print):
+                overwrite=False, log=print, bench=True):
     """Run the experiments and write ``out/report.md`` and ``out/results.json``.
 
     ``scenarios``: names (default: all of config/scenarios). ``ros``: also run them
-    on the ROS nodes when possible. ``duration``: override every scenario's
+    on the ROS nodes when possible. ``bench``: also run those of BENCH_SCENARIOS on the
+    bench plant (offline). ``duration``: override every scenario's
     duration, s. ``jobs``: offline worker processes (default: CPU count; 1 runs
     in this process). Returns the path of report.md.
     """
@@ -170,7 +189,8 @@ def make_report(out='report', scenarios=None, ros=True, duration=None, jobs=None
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        _prepare_out(out, names, ros, overwrite)
+        bench_names = [n for n in names if n in BENCH_SCENARIOS] if bench else []
+        _prepare_out(out, names, ros, overwrite, bench_names)
     except OSError as err:
         raise ReportError(f'{out}: cannot prepare the output folder: '
                           f'{err.strerror or err}') from None
@@ -181,37 +201,47 @@ def make_report(out='report', scenarios=None, ros=True, duration=None, jobs=None
         results[name] = {'description': desc, 'overlay': overlay}
 
     # -- offline ------------------------------------------------------------------------
-    tasks = {n: (n, out / 'bags' / 'offline' / n, duration,
-                 out / 'figures' / n if n in FIGURE_OF else None, FIGURE_OF.get(n))
+    tasks = {('offline', n): (n, out / 'bags' / 'offline' / n, duration,
+                              out / 'figures' / n if n in FIGURE_OF else None, FIGURE_OF.get(n))
              for n in names}
-    jobs = max(1, min(jobs or os.cpu_count() or 1, len(names)))
-    log(f'offline: {len(names)} scenarios, {jobs} worker process{"es" if jobs > 1 else ""}')
+    tasks.update({('bench', n): (n, out / 'bags' / 'bench' / n, duration, None, None, BENCH_FILES)
+                  for n in bench_names})
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
+    log(f'offline: {len(names)} scenarios' + (f' and {len(bench_names)} on the bench plant'
+                                               if bench_names else '')
+        + f', {jobs} worker process{"es" if jobs > 1 else ""}')
+    for name in names:
+        if name not in bench_names:
+            results[name]['bench'] = {'status': 'not run', 'reason': (
+                '--no-bench' if not bench else 'not a bench scenario')}
 
-    def record(name, result):
-        results[name]['offline'] = result
+    def record(key, result):
+        column, name = key
+        results[name][column] = result
+        label = name if column == 'offline' else f'{name} (bench plant)'
         if result['status'] == 'ok':
-            log(f'  {name}: {result["sim_s"]:.1f} s simulated, bag, metrics and figures in '
+            log(f'  {label}: {result["sim_s"]:.1f} s simulated, bag, metrics and figures in '
                 f'{result["wall_s"]:.1f} s')
         else:
-            log(f'  {name}: failed: {result["reason"]}')
+            log(f'  {label}: failed: {result["reason"]}')
 
     if jobs == 1:
-        for name in names:
+        for key, task in tasks.items():
             try:
-                record(name, run_offline(*tasks[name]))
+                record(key, run_offline(*task))
             except ValueError as err:      # PneumracError, or the runner refusing a duration
-                record(name, {'status': 'failed', 'reason': str(err)})
+                record(key, {'status': 'failed', 'reason': str(err)})
     else:
         ctx = multiprocessing.get_context('spawn')
         with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
             # Longest first, so the pool does not wait on one long run at the end.
-            futures = {name: pool.submit(run_offline, *tasks[name])
-                       for name in sorted(names, key=lambda n: -_expected_duration(n, duration))}
-            for name in names:
+            futures = {key: pool.submit(run_offline, *tasks[key])
+                       for key in sorted(tasks, key=lambda k: -_expected_duration(k[1], duration))}
+            for key in tasks:
                 try:
-                    record(name, futures[name].result())
+                    record(key, futures[key].result())
                 except ValueError as err:  # PneumracError, or the runner refusing a duration
-                    record(name, {'status': 'failed', 'reason': str(err)})
+                    record(key, {'status': 'failed', 'reason': str(err)})
 
     # -- ROS ---------------------------------------------------------------------------
     ros_global = ''       # why no scenario ran on ROS, short, for the table cells
@@ -234,7 +264,8 @@ def make_report(out='report', scenarios=None, ros=True, duration=None, jobs=None
                 results[name]['ros'] = _run_ros(hook, name, out, duration, results, log)
     log(f'ROS: {ros_status}')
 
-    options = {'out': str(out), 'scenarios': scenarios and names, 'ros': ros, 'duration': duration}
+    options = {'out': str(out), 'scenarios': scenarios and names, 'ros': ros, 'duration': duration,
+               'bench': bench}
     wall = time.perf_counter() - started
     report = write_report(out, results, names, command=_command(options), ros=ros,
                           ros_status=ros_status, ros_global=ros_global, duration=duration,
