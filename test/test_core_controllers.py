@@ -472,3 +472,72 @@ def test_typed_parameters_are_checked_once_and_swapped_whole():
     assert not c.config.extended and c.config.kp == 8000.0 and isinstance(c.config.kp, float)
     with pytest.raises(P.ParameterError, match='variant'):
         MracController(mrac_params(variant='fancy'))
+
+
+# --- robustness on plants that differ from the model (issue 10) --------------------------------
+
+def _moving(c, e, steps=20, xdot=0.05, r=0.0):
+    """Steps with the model moving at xdot and the piston e behind it (so e1 = eta e)."""
+    for _ in range(steps):
+        c.model.xm_dot = xdot
+        out = c.step(1e-3, c.model.xm - e, xdot, 0.0, r)
+    return out
+
+
+def test_adapt_gate_step_learns_a_large_error_on_a_smooth_reference():
+    """A 4 mm error on a reference without a jump is friction to learn ('step'); 'always'
+    holds the adaptation as long as |e| > adapt_error_max."""
+    for gate, learns in (('step', True), ('always', False)):
+        c = MracController(mrac_params(adapt_gate=gate, gamma2=2000.0, gamma3=2000.0))
+        c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+        _moving(c, 0.004)
+        assert (c.fcpos_hat > 0.0) == learns, gate
+
+
+def test_adapt_gate_step_holds_from_a_jump_until_model_and_piston_arrive():
+    c = MracController(mrac_params(gamma2=2000.0, gamma3=2000.0))
+    c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+    c.step(1e-3, 0.0, 0.0, 0.0, 0.06)              # a 60 mm step of r
+    assert c.gate_armed
+    _moving(c, 0.004, r=0.06)                       # the valve's lag: not learnt
+    assert c.fcpos_hat == 0.0
+    c.model.xm, c.model.xm_dot = 0.0599, 0.0        # the model has arrived, the piston too
+    c.step(1e-3, 0.0598, 0.0, 0.0, 0.06)
+    assert not c.gate_armed
+
+
+def test_the_at_rest_integral_is_released_when_the_piston_breaks_away():
+    for release, left in ((True, 0.0), (False, None)):
+        c = MracController(mrac_params(rest_integral_release=release))
+        c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+        for _ in range(200):                        # stuck 0.2 mm short: the integral grows
+            c.step(1e-3, -0.0002, 0.0, 0.0, 0.0)
+        wound = c.integral
+        assert wound > 3.0
+        c.step(1e-3, -0.00019, 0.02, 0.0, 0.0)      # broke away (model at rest)
+        assert c.integral == (wound if left is None else left)
+
+
+def test_fd_dot_without_the_measured_acceleration():
+    def fd_dot(flag, xddot):
+        c = MracController(mrac_params(fd_dot_acceleration=flag, fv_hat0=20.0))
+        c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+        return c.step(1e-3, 0.0, 0.0, xddot, 0.01).fd_dot
+    assert fd_dot(False, 0.0) == fd_dot(False, 5.0)
+    assert fd_dot(True, 5.0) == pytest.approx(fd_dot(True, 0.0) - (1.05 * 200.0 - 20.0) * 5.0)
+    assert fd_dot(True, 0.0) == fd_dot(False, 0.0)
+
+
+def test_dissipative_projection_is_gamma_weighted():
+    """The nearest point of the half-plane mean >= fc_mean_min in the metric of Eq. 30: with
+    gamma2 = 3 gamma3 F_cpos^ moves three times as far; the mean lands on the bound."""
+    c = MracController(mrac_params(gamma1=0.0, gamma2=3.0, gamma3=1.0, fcpos_hat0=-8.0,
+                                   fcneg_hat0=-40.0))
+    c.fcpos_hat, c.fcneg_hat = -8.0, -40.0
+    c._project_dissipative()
+    assert_allclose(0.5 * (c.fcpos_hat + c.fcneg_hat), 0.0, atol=1e-12)
+    assert_allclose((c.fcpos_hat + 8.0) / (c.fcneg_hat + 40.0), 3.0)
+    c = MracController(mrac_params(gamma2=2000.0, gamma3=2000.0))
+    c.fcpos_hat, c.fcneg_hat = -8.0, -40.0
+    c._project_dissipative()
+    assert (c.fcpos_hat, c.fcneg_hat) == (16.0, -16.0)   # equal gains: the offset kept exactly

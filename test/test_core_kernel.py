@@ -176,3 +176,43 @@ def test_the_force_law_is_bit_equal_in_c_and_python():
         assert struct.pack('6d', *astuple(a)) == struct.pack('6d', *astuple(b)), (i, args, a, b)
         seen.add((a.u > 0, a.u < 0, abs(a.u_sat) == 5.66e-6, abs(a.e_f) < fast.config.phi))
     assert len(seen) >= 6       # every kind of case above was met
+
+
+REALISM = {
+    'valve': {'valve_null_offset': 0.08, 'valve_area_exponent': 1.3, 'valve_leakage_area': 5e-8,
+              'valve_flow_asymmetry': -0.1},
+    'supply': {'supply_drop': 40e3},
+    'delay': {'transport_delay_samples': 1.7},
+    'sensors': {'position_sensor_offset': 1e-4, 'position_sensor_gain_error': 0.01,
+                'pressure_a_sensor_offset': 5e3, 'pressure_b_sensor_gain_error': -0.01,
+                'velocity_noise_std': 1e-3, 'sensor_delay_samples': 1},
+    'lugre': {'friction_model': 'lugre'},
+    'lugre_clamped': {'friction_model': 'lugre', 'clamp_rod': True, 'clamp_position': 0.01},
+}
+
+
+@needs_kernel
+@pytest.mark.parametrize('name', sorted(REALISM))
+def test_every_realism_effect_is_bit_equal_in_c_and_python(name):
+    """Each effect of the bench (README "Plant realism") in both paths: every state variable,
+    the supply pressure at the valve and the LuGre deflection, every step."""
+    def run(acc):
+        plant = Plant(plant_params(**REALISM[name]), accelerated=acc)
+        rows = _open_loop(plant, 1200)
+        return rows, (plant.ps_valve, plant.z)
+    (fast, fs), (slow, ss) = run(True), run(False)
+    assert fast.tobytes() == slow.tobytes()
+    assert struct.pack('2d', *fs) == struct.pack('2d', *ss)
+    assert np.all(np.isfinite(fast))
+
+
+@needs_kernel
+def test_the_bench_plant_closed_loop_is_the_same_in_c_and_python(monkeypatch):
+    files = [P.config_path('paper.yaml'), P.scenario_path('step_60mm'),
+             P.config_path('bench.yaml'), P.config_path('hardware.yaml')]
+    values = P.load_params(files)
+    fast = runner.run(values, duration=1.0)
+    monkeypatch.setenv('PNEUMRAC_PURE_PYTHON', '1')
+    slow = runner.run(values, duration=1.0)
+    for topic in fast:
+        assert fast[topic].tobytes() == slow[topic].tobytes(), topic

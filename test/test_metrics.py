@@ -326,3 +326,47 @@ def test_metrics_of_a_bag_equal_metrics_of_its_arrays(tmp_path):
     _, arrays = _step_run()
     bag = write_arrays(tmp_path / 'run', arrays)
     assert compute_metrics(read_bag(bag)) == compute_metrics(arrays)
+
+
+# -- the stricter hold metrics (p95 and true error) ---------------------------------------------
+
+def test_p95_of_a_hold_that_hunts_half_of_its_window():
+    """In each hold's last 0.5 s the error is 0.02 mm for 60 % of the samples and 0.3 mm for
+    40 %: the mean (0.132 mm) hides the hunting, the 95th percentile (0.3 mm) does not."""
+    t, arrays = _step_run(offsets=(0.0, 0.0, 0.0))
+    phase = (t - 1.0) % 2.0
+    tail = phase >= 1.5
+    hunting = tail & (((phase - 1.5) * FS).astype(int) % 10 >= 6)
+    off = np.where(hunting, 0.3, 0.02) * MM
+    arrays[contract.MRAC_STATE][:, 1] = arrays[contract.STATE][:, 1] + off
+    m = compute_metrics(arrays)
+    assert_allclose(m['steady_state_error_mm'], 0.02 * 0.6 + 0.3 * 0.4, rtol=5e-3)
+    assert_allclose(m['steady_state_error_p95_mm'], 0.3, rtol=1e-9)
+    assert m['position_error_true_mm'] is None
+    assert any(n.startswith('position_error_true_mm: needs /pneumrac/plant/truth')
+               for n in m['missing'])
+
+
+def test_p95_is_numpys_percentile_of_the_worst_hold():
+    t, arrays = _step_run(offsets=(0.0, 0.0, 0.0))
+    rng = np.random.default_rng(2)
+    e = np.abs(rng.normal(0.0, 0.01, t.size)) * MM
+    e[(t >= 4.5) & (t < 5.0)] *= 3.0                  # the second hold is the worst
+    arrays[contract.MRAC_STATE][:, 1] = arrays[contract.STATE][:, 1] + e
+    m = compute_metrics(arrays)
+    sel = (t >= 4.5) & (t < 5.0)
+    assert_allclose(m['steady_state_error_p95_mm'], np.percentile(e[sel], 95.0) / MM, rtol=1e-12)
+
+
+def test_true_position_error_from_the_truth_topic():
+    """A sensor that reads 0.1 mm short: the measured error says the axis is on target, the
+    true position says it is 0.1 mm off (the mean |r - x_true| in the same windows)."""
+    t, arrays = _step_run(offsets=(0.0, 0.0, 0.0), tau=0.01)
+    r = arrays[contract.REFERENCE][:, 1]
+    arrays[contract.MRAC_STATE][:, 1] = r            # on target as measured, x = r settled
+    arrays[contract.STATE][:, 1] = r
+    arrays[contract.PLANT_TRUTH] = _topic(contract.PLANT_TRUTH, t, x=r + 0.1 * MM)
+    m = compute_metrics(arrays)
+    _assert_clean(m)
+    assert_allclose(m['steady_state_error_mm'], 0.0, atol=1e-12)
+    assert_allclose(m['position_error_true_mm'], 0.1, rtol=1e-9)

@@ -101,6 +101,17 @@ class SensorModel:
         self.w180 = 2.0 * math.pi * 180.0
         self.reset(0.0, 0.0, 0.0)
 
+    def velocity_noise_peak(self) -> float:
+        """The largest velocity (m/s) the sensors report for a piston at rest: the mains
+        pick-up through the analog differentiator, w_m A |w / (j w_m + w)| at 60 and 180 Hz
+        added, and 3 sigma of the velocity channel's own noise. What a dead zone on e'
+        must exceed not to adapt on noise (mrac_controller's e1_dead_zone)."""
+        w = self.vel.w
+        peak = 0.0
+        for amp, wm in ((self.mains60, self.w60), (self.mains180, self.w180)):
+            peak += amp * wm * w / math.hypot(wm, w)
+        return peak + 3.0 * self.vel_std
+
     def reset(self, x0: float, t0: float, v0: float = 0.0) -> None:
         """Filters at rest on the signal at position ``x0`` (m) and time ``t0`` (s), velocity
         ``v0`` (m/s); the noise sequence restarts from the seed."""
