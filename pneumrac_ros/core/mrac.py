@@ -9,26 +9,41 @@ filtered error (Eq. 27) and adaptation law (Eq. 36).
 
 Variants (parameter ``variant``):
 
-- ``paper``: exactly the above. At standstill the measured velocity is zero, so
-  sat1 = sat2 = 0: the friction feed-forward and the adaptation both vanish and
-  only M kp e pushes against static friction; the piston stops wherever
-  M kp |e| falls below the break-away force (about 1 mm of error here).
+- ``paper``: exactly the above. What stops it short of the target on a plant with
+  stiction and the paper's sensors (measured on step_60mm_paper, the last 0.5 s of each
+  hold): the measured velocity at rest is never zero but sensor noise (+-4 mm/s, sigma
+  2 mm/s: the mains pick-up through the differentiator), so sat1 and sat2 are each on
+  for half of the samples, at random. The friction feed-forward chatters between
+  +F_cpos^ and -F_cneg^ and averages to (F_cpos^ - F_cneg^)/2, an offset that does not
+  push in the direction of e; the adaptation sees the same random regressor and, with
+  Table 3's gamma2 = gamma3 = 50, drifts by about 0.1 N/s, too slow to matter in a 2 s
+  hold. What is left against static friction is M kp e, and the piston stays where it
+  falls below the break-away force (0.58 mm of error on average there, 0.76 mm worst).
 - ``extended`` (default) adds, each switchable:
-  * the at-rest remedy: when |x'| < ``rest_velocity``, the friction direction
-    in H (and so in Eq. 20 and Eq. 36) is taken from the error, as a smooth sign
-    sat(e / ``rest_error``), instead of from the (zero or noise-dominated)
-    velocity. At rest the static friction of the plant opposes the net applied
-    force, whose direction is that of e, so this is the regressor the friction
-    really has. The Coulomb estimate of that direction keeps adapting at rest:
-    with e' ~ 0, Eq. 36 then integrates eta*e, which is integral action on the
-    position error that lives in the adaptive parameters, and it stops where
-    the sign of e changes. Optional plain integral action at rest
-    (``rest_integral_gain``) is also there, off by default.
-  * a dead zone on e1 (``e1_dead_zone``): no adaptation on sensor noise;
-  * projection of each estimate onto [fv_min, fv_max] / [fc_min, fc_max], and of
-    the mean Coulomb estimate (F_cpos^ + F_cneg^)/2 onto >= ``fc_mean_min``
-    (dissipative friction; the offset F_cpos^ - F_cneg^ stays free; asymmetric
-    model only);
+  * the at-rest remedy: when |x'| < ``rest_velocity`` (above the velocity noise), the
+    friction direction in H (and so in Eq. 20 and Eq. 36) is taken from the error, as a
+    smooth sign sat(e / ``rest_error``), instead of from the noise-dominated velocity: at
+    rest the static friction of the plant opposes the net applied force, whose direction
+    is that of e. With ``adapt_at_rest`` (off by default) the Coulomb estimate of that
+    direction also keeps adapting at rest. Integral action on e while the model and the
+    piston are at rest (``rest_integral_gain``, on by default, clamped to
+    ``rest_integral_limit``, restarted at every new move) supplies the Stribeck excess and
+    any static offset; it is released when the piston breaks away
+    (``rest_integral_release``), and optionally reset when e changes sign
+    (``rest_integral_reset``, off);
+  * adaptation only where it measures friction: none at rest, none while |e| exceeds
+    ``adapt_error_max`` during the flow-limited transient of a step (``adapt_gate``:
+    'step' arms that hold at a jump of r and lifts it when model and piston have arrived;
+    'always' holds whenever |e| is large, which on a smooth reference blocks exactly the
+    large errors a plant with unmodelled offsets needs to learn from);
+  * a dead zone on e1 (``e1_dead_zone``, above the sensor model's velocity noise);
+  * projection of each estimate onto [fv_min, fv_max] / [fc_min, fc_max], and of the mean
+    Coulomb estimate (F_cpos^ + F_cneg^)/2 onto >= ``fc_mean_min`` (dissipative
+    friction; in the metric of Eq. 30, so the offset F_cpos^ - F_cneg^ is kept exactly
+    when gamma2 = gamma3; asymmetric model only);
+  * ``fd_dot_acceleration``: whether fd_dot, the force law's feed-forward, carries the
+    measured acceleration (on by default, as the derivative of Eq. 20; config/hardware.yaml
+    turns it off: with 1-3 ms of loop delay it feeds a 40 Hz limit cycle of the force loop);
   * ``freeze_adaptation`` (and a hold the node uses while its input is stale).
 - ``coulomb_model = symmetric``: one Coulomb parameter Fc^ sgn(x') (adapted with
   gamma2), the ablation of section 4; it is reported in both fcpos_hat and

@@ -374,11 +374,14 @@ MRAC_PARAMS = [
        'an unmodelled gravity offset, section 5.3)', 'N'),
     _p('fc_max', 40.0, 'Extended: upper bound of the Coulomb estimates', 'N'),
     _p('fc_mean_min', 0.0, 'Extended: lower bound of the mean (F_cpos^ + F_cneg^)/2 of the Coulomb '
-       'estimates, the friction that opposes motion both ways; both are shifted equally, the offset '
-       'F_cpos^ - F_cneg^ stays free. A negative mean is a relay pushing along the velocity that '
-       'sustains a limit cycle (benchmarks/command_gaps.py); asymmetric model only; fc_min (-40) turns it '
+       'estimates, the friction that opposes motion both ways; projected in the metric of Eq. 30 '
+       '(F_cpos^ moves by 2 d gamma2/(gamma2 + gamma3), F_cneg^ by 2 d gamma3/(gamma2 + gamma3)), '
+       'so with gamma2 = gamma3 both shift equally and the offset F_cpos^ - F_cneg^ stays. A negative '
+       'mean is a relay pushing along the velocity that sustains a limit cycle (benchmarks/command_gaps.py); asymmetric model only; fc_min (-40) turns it '
        'off', 'N'),
-    _p('e1_dead_zone', 4.0e-3, 'Extended: no adaptation while |e1| is below this (sensor noise)', 'm/s',
+    _p('e1_dead_zone', 4.0e-3, 'Extended: no adaptation while |e1| is below this: above the sensor '
+       "model's velocity noise at rest (paper.yaml: the 15/6 um mains pick-up through the 33 Hz "
+       'differentiator peaks at 3.9 mm/s; SensorModel.velocity_noise_peak)', 'm/s',
        lo=0.0),
     _p('adapt_error_max', 0.002, 'Extended: no adaptation while |e| exceeds this: a large model-following '
        'error during a fast transient comes from the flow-limited valve, not from friction', 'm',
