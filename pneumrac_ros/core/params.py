@@ -377,8 +377,8 @@ MRAC_PARAMS = [
        'estimates, the friction that opposes motion both ways; projected in the metric of Eq. 30 '
        '(F_cpos^ moves by 2 d gamma2/(gamma2 + gamma3), F_cneg^ by 2 d gamma3/(gamma2 + gamma3)), '
        'so with gamma2 = gamma3 both shift equally and the offset F_cpos^ - F_cneg^ stays. A negative '
-       'mean is a relay pushing along the velocity that sustains a limit cycle (benchmarks/command_gaps.py); asymmetric model only; fc_min (-40) turns it '
-       'off', 'N'),
+       'mean is a relay pushing along the velocity that sustains a limit cycle '
+       '(benchmarks/command_gaps.py); asymmetric model only; fc_min (-40) turns it off', 'N'),
     _p('e1_dead_zone', 4.0e-3, 'Extended: no adaptation while |e1| is below this: above the sensor '
        "model's velocity noise at rest (paper.yaml: the 15/6 um mains pick-up through the 33 Hz "
        'differentiator peaks at 3.9 mm/s; SensorModel.velocity_noise_peak)', 'm/s',
