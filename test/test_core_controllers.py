@@ -501,9 +501,12 @@ def test_adapt_gate_step_holds_from_a_jump_until_model_and_piston_arrive():
     assert c.gate_armed
     _moving(c, 0.004, r=0.06)                       # the valve's lag: not learnt
     assert c.fcpos_hat == 0.0
-    c.model.xm, c.model.xm_dot = 0.0599, 0.0        # the model has arrived, the piston too
+    c.model.xm, c.model.xm_dot = 0.0599, 0.0        # the model has arrived, at rest
     c.step(1e-3, 0.0598, 0.0, 0.0, 0.06)
     assert not c.gate_armed
+    c.model.xm_dot = 0.0                             # about a model at rest: a disturbance
+    out = c.step(1e-3, c.model.xm - 0.004, 0.05, 0.0, 0.06)
+    assert abs(out.e) > 0.002 and c.fcpos_hat == 0.0
 
 
 def test_the_at_rest_integral_is_released_when_the_piston_breaks_away():

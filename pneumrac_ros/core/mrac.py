@@ -300,8 +300,8 @@ class MracController:
             friction = self.fv_hat * xdot + self.fcpos_hat * s1 + self.fcneg_hat * s2
         if p.extended:
             self._integrate_at_rest(dt, xdot, xmd, e)
-            if self.gate_armed and abs(r - xm) <= p.adapt_error_max and abs(e) <= p.adapt_error_max:
-                self.gate_armed = False   # the model has arrived and the piston with it
+            if self.gate_armed and abs(r - xm) <= p.adapt_error_max and abs(xmd) < p.rest_velocity:
+                self.gate_armed = False   # the model has arrived and come to rest
         fd = mass * (xmdd + p.kv * ed + p.kp * e) - p.weight + friction + self.integral
         jerk = m.jerk(r_dot, xmdd)
         if p.extended and not p.fd_dot_acceleration:
@@ -315,7 +315,7 @@ class MracController:
             # At rest the measured velocity is sensor noise: x' e1 ~ -x'^2 would drag
             # F_v^ down and the noisy sign would move the Coulomb terms, so (extended,
             # adapt_at_rest false) the estimates learn during motion only.
-            self._adapt(dt, xdot, s1, s2, e, e1)
+            self._adapt(dt, xdot, s1, s2, e, e1, xmd)
         self.last = out
         return out
 
@@ -346,15 +346,17 @@ class MracController:
             lim = p.rest_integral_limit
             self.integral = min(max(self.integral + p.rest_integral_gain * e * dt, -lim), lim)
 
-    def _adapt(self, dt: float, xdot: float, s1: float, s2: float, e: float, e1: float) -> None:
+    def _adapt(self, dt: float, xdot: float, s1: float, s2: float, e: float, e1: float,
+               xm_dot: float = 0.0) -> None:
         """Eq. 36 over dt with the regressor (s1, s2), and the extended variant's rules."""
         p = self.config
         if self.hold:  # the node's watchdog: a safety hold in every variant
             return
         extended = p.extended
         if extended:
-            if abs(e) > p.adapt_error_max and (p.adapt_gate == 'always' or self.gate_armed):
-                return
+            if abs(e) > p.adapt_error_max and (p.adapt_gate == 'always' or self.gate_armed
+                                                or abs(xm_dot) < p.rest_velocity):
+                return   # a step's transient, or a disturbance about a model at rest
             if p.freeze_adaptation or abs(e1) < p.e1_dead_zone:
                 return
         k = dt * e1 / p.mass
