@@ -201,77 +201,6 @@ static double mass_at(const Constants *k, double t)
     return k->moving_mass + extra;
 }
 
-/* Plant._substep */
-static void substep(const Constants *k, State *s, double t, double h, const Opening *area)
-{
-    double m = mass_at(k, t);
-    double pa = s->pa, pb = s->pb, x = s->x, v = s->v;
-    double mg = m * k->g_cos;
-    double f_app, direction, inv_m, a1, a2, dpa, dpb, dpa2, dpb2, x2, v2, pa2, pb2;
-    double f_app2, ff2, x_new, v_new;
-    if (k->clamped != 0.0) {
-        pressures_at_rest(k, x, pa, pb, area, h, &s->pa, &s->pb);
-        s->f_friction = cylinder_force(k, s->pa, s->pb) + mg;
-        s->acc = 0.0;
-        return;
-    }
-    f_app = cylinder_force(k, pa, pb) + mg;
-    if (s->stuck) {
-        if (f_app > k->fc_pos + k->fs)
-            direction = 1.0;
-        else if (f_app < -(k->fc_neg + k->fs))
-            direction = -1.0;
-        else
-            direction = 0.0;
-    } else {
-        direction = v > 0.0 ? 1.0 : -1.0;
-    }
-    if (direction == 0.0) {
-        pressures_at_rest(k, x, pa, pb, area, h, &s->pa, &s->pb);
-        s->f_friction = f_app;
-        s->acc = 0.0;
-        s->v = 0.0;
-        return;
-    }
-    inv_m = 1.0 / m;
-    a1 = (f_app - sliding(k, v, direction)) * inv_m;
-    pressure_rates(k, x, v, pa, pb, area, &dpa, &dpb);
-    x2 = x + h * v;
-    v2 = v + h * a1;
-    pa2 = pa + h * dpa;
-    pb2 = pb + h * dpb;
-    f_app2 = cylinder_force(k, pa2, pb2) + mg;
-    ff2 = sliding(k, v2, direction);
-    a2 = (f_app2 - ff2) * inv_m;
-    pressure_rates(k, x2, v2, pa2, pb2, area, &dpa2, &dpb2);
-    x_new = x + 0.5 * h * (v + v2);
-    v_new = v + 0.5 * h * (a1 + a2);
-    s->pa = py_max(pa + 0.5 * h * (dpa + dpa2), 0.0);
-    s->pb = py_max(pb + 0.5 * h * (dpb + dpb2), 0.0);
-    s->acc = 0.5 * (a1 + a2);
-    s->f_friction = ff2;
-    s->stuck = 0;
-    if (v_new * direction <= 0.0) {
-        v_new = 0.0;
-        s->stuck = 1;
-    }
-    if (x_new >= k->half) {
-        x_new = k->half;
-        if (v_new > 0.0) {
-            v_new = 0.0;
-            s->stuck = 1;
-        }
-    } else if (x_new <= -k->half) {
-        x_new = -k->half;
-        if (v_new < 0.0) {
-            v_new = 0.0;
-            s->stuck = 1;
-        }
-    }
-    s->x = x_new;
-    s->v = v_new;
-}
-
 /* LuGreFriction.force: the friction force at velocity v and deflection z */
 static double lugre_force(const Constants *k, double v, double z)
 {
@@ -293,50 +222,84 @@ static double lugre_transition(const Constants *k, double z, double v, double h)
     return zss + (z - zss) * exp(-a * h);
 }
 
-/* Plant._substep_lugre */
-static void substep_lugre(const Constants *k, State *s, double t, double h, const Opening *area)
+/* Plant._substep (Karnopp stiction, or LuGre) */
+static void substep(const Constants *k, State *s, double t, double h, const Opening *area)
 {
     double m = mass_at(k, t);
     double pa = s->pa, pb = s->pb, x = s->x, v = s->v, z = s->bristle;
     double mg = m * k->g_cos;
-    double inv_m, f_app, ff1, a1, a2, dpa, dpb, dpa2, dpb2, x2, v2, z2, pa2, pb2;
+    double f_app, direction, ff1, inv_m, a1, a2, dpa, dpb, dpa2, dpb2, x2, v2, pa2, pb2;
     double f_app2, ff2, x_new, v_new;
+    int lugre = k->lugre != 0.0;
     if (k->clamped != 0.0) {
         pressures_at_rest(k, x, pa, pb, area, h, &s->pa, &s->pb);
         s->f_friction = cylinder_force(k, s->pa, s->pb) + mg;
         s->acc = 0.0;
         return;
     }
-    inv_m = 1.0 / m;
     f_app = cylinder_force(k, pa, pb) + mg;
-    ff1 = lugre_force(k, v, z);
+    if (lugre) {
+        direction = 0.0;
+        ff1 = lugre_force(k, v, z);
+    } else {
+        if (s->stuck) {
+            if (f_app > k->fc_pos + k->fs)
+                direction = 1.0;
+            else if (f_app < -(k->fc_neg + k->fs))
+                direction = -1.0;
+            else
+                direction = 0.0;
+        } else {
+            direction = v > 0.0 ? 1.0 : -1.0;
+        }
+        if (direction == 0.0) {
+            pressures_at_rest(k, x, pa, pb, area, h, &s->pa, &s->pb);
+            s->f_friction = f_app;
+            s->acc = 0.0;
+            s->v = 0.0;
+            return;
+        }
+        ff1 = sliding(k, v, direction);
+    }
+    inv_m = 1.0 / m;
     a1 = (f_app - ff1) * inv_m;
     pressure_rates(k, x, v, pa, pb, area, &dpa, &dpb);
     x2 = x + h * v;
     v2 = v + h * a1;
-    z2 = lugre_transition(k, z, v, h);
     pa2 = pa + h * dpa;
     pb2 = pb + h * dpb;
     f_app2 = cylinder_force(k, pa2, pb2) + mg;
-    ff2 = lugre_force(k, v2, z2);
+    if (lugre)
+        ff2 = lugre_force(k, v2, lugre_transition(k, z, v, h));
+    else
+        ff2 = sliding(k, v2, direction);
     a2 = (f_app2 - ff2) * inv_m;
     pressure_rates(k, x2, v2, pa2, pb2, area, &dpa2, &dpb2);
     x_new = x + 0.5 * h * (v + v2);
     v_new = v + 0.5 * h * (a1 + a2);
-    s->bristle = lugre_transition(k, z, 0.5 * (v + v2), h);
     s->pa = py_max(pa + 0.5 * h * (dpa + dpa2), 0.0);
     s->pb = py_max(pb + 0.5 * h * (dpb + dpb2), 0.0);
     s->acc = 0.5 * (a1 + a2);
     s->f_friction = ff2;
     s->stuck = 0;
+    if (lugre) {
+        s->bristle = lugre_transition(k, z, 0.5 * (v + v2), h);
+    } else if (v_new * direction <= 0.0) {
+        v_new = 0.0;
+        s->stuck = 1;
+    }
     if (x_new >= k->half) {
         x_new = k->half;
-        if (v_new > 0.0)
+        if (v_new > 0.0) {
             v_new = 0.0;
+            s->stuck = 1;
+        }
     } else if (x_new <= -k->half) {
         x_new = -k->half;
-        if (v_new < 0.0)
+        if (v_new < 0.0) {
             v_new = 0.0;
+            s->stuck = 1;
+        }
     }
     s->x = x_new;
     s->v = v_new;
@@ -445,10 +408,7 @@ static void advance_state(const Constants *k, State *s, double y_cmd, long long 
         else
             o.area = spool_to_area(y, k->amax, k->db);
         o.ps = s->ps_valve;
-        if (k->lugre != 0.0)
-            substep_lugre(k, s, t, h, &o);
-        else
-            substep(k, s, t, h, &o);
+        substep(k, s, t, h, &o);
         if (k->paths != 0.0)
             supply_after(k, s, &o);
         analog(k, s, s->x, t + h);

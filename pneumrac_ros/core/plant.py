@@ -33,7 +33,7 @@ above, operation for operation):
   whole measured state ``sensor_delay_samples`` samples late;
 - friction: ``friction_model: lugre`` (:class:`.friction.LuGreFriction`): the bristle state
   z joins Heun's state, advanced by its exact transition at the stage's velocity, and
-  replaces the stiction logic (there is no "stuck").
+  replaces the stiction logic (``_substep``).
 
 Speed: one control period (``Plant.advance``: the substeps of spool, chambers,
 piston and analog velocity filter) runs in the C kernel of :mod:`._kernel` when it
@@ -253,10 +253,7 @@ class Plant:
                                       self.gain_pos, self.gain_neg)
             else:
                 area = spool_to_area(y, m.valve_max_area, m.valve_dead_band)
-            if self.lugre:
-                self._substep_lugre(t, h, area)
-            else:
-                self._substep(t, h, area)
+            self._substep(t, h, area)
             if self.paths:
                 self._supply_after(area)
             self.sensors.analog(self.x, t + h)
@@ -291,8 +288,15 @@ class Plant:
         dpa2, dpb2 = self._pressure_rates(x, 0.0, pa2, pb2, area)
         return max(pa + 0.5 * h * (dpa + dpa2), 0.0), max(pb + 0.5 * h * (dpb + dpb2), 0.0)
 
-    def _substep(self, t: float, h: float, area: float) -> None:
-        """One physics step of h (s) from t (s) with the orifice area ``area`` (m^2) held."""
+    def _substep(self, t: float, h: float, area) -> None:
+        """One physics step of h (s) from t (s) with the orifice area ``area`` (m^2) held.
+
+        Karnopp friction: the stiction logic, then Heun with the friction branch frozen.
+        LuGre (``friction_model: lugre``): Heun on (x, v, pa, pb) with the friction of
+        :class:`.friction.LuGreFriction` at each stage, the bristle state z advanced by its
+        exact transition at the stage's velocity; no stiction logic. The end stops are
+        the same for both.
+        """
         m = self.mass_at(t)
         fr = self.friction
         cyl = self.cylinder
@@ -304,30 +308,40 @@ class Plant:
             self.acc = 0.0
             return
         f_app = cyl.force(pa, pb, self.patm) + mg
-        if self.stuck:
-            if f_app > fr.breakaway(1.0):
-                direction = 1.0
-            elif f_app < -fr.breakaway(-1.0):
-                direction = -1.0
-            else:
-                direction = 0.0
+        lugre = self.lugre
+        if lugre:
+            direction = 0.0
+            z = self.z
+            ff1 = fr.force(v, z)[1]
         else:
-            direction = 1.0 if v > 0.0 else -1.0
-        if direction == 0.0:
-            # stuck: the piston holds, the chambers still fill or empty
-            self.pa, self.pb = self._pressures_at_rest(x, pa, pb, area, h)
-            self.f_friction = f_app
-            self.acc = 0.0
-            self.v = 0.0
-            return
-        # sliding in `direction`: Heun on (x, v, pa, pb) with the friction branch frozen
+            if self.stuck:
+                if f_app > fr.breakaway(1.0):
+                    direction = 1.0
+                elif f_app < -fr.breakaway(-1.0):
+                    direction = -1.0
+                else:
+                    direction = 0.0
+            else:
+                direction = 1.0 if v > 0.0 else -1.0
+            if direction == 0.0:
+                # stuck: the piston holds, the chambers still fill or empty
+                self.pa, self.pb = self._pressures_at_rest(x, pa, pb, area, h)
+                self.f_friction = f_app
+                self.acc = 0.0
+                self.v = 0.0
+                return
+            ff1 = fr.sliding(v, direction)
+        # sliding (Karnopp: in `direction`, the friction branch frozen): Heun on (x, v, pa, pb)
         inv_m = 1.0 / m
-        a1 = (f_app - fr.sliding(v, direction)) * inv_m
+        a1 = (f_app - ff1) * inv_m
         dpa, dpb = self._pressure_rates(x, v, pa, pb, area)
         x2, v2 = x + h * v, v + h * a1
         pa2, pb2 = pa + h * dpa, pb + h * dpb
         f_app2 = cyl.force(pa2, pb2, self.patm) + mg
-        ff2 = fr.sliding(v2, direction)
+        if lugre:
+            ff2 = fr.force(v2, fr.transition(z, v, h))[1]
+        else:
+            ff2 = fr.sliding(v2, direction)
         a2 = (f_app2 - ff2) * inv_m
         dpa2, dpb2 = self._pressure_rates(x2, v2, pa2, pb2, area)
         x_new = x + 0.5 * h * (v + v2)
@@ -337,7 +351,9 @@ class Plant:
         self.acc = 0.5 * (a1 + a2)
         self.f_friction = ff2
         self.stuck = False
-        if v_new * direction <= 0.0:
+        if lugre:
+            self.z = fr.transition(z, 0.5 * (v + v2), h)
+        elif v_new * direction <= 0.0:
             # velocity reversed inside the substep: friction stops the piston here
             v_new = 0.0
             self.stuck = True
@@ -349,50 +365,6 @@ class Plant:
             x_new = -self.half
             if v_new < 0.0:
                 v_new, self.stuck = 0.0, True
-        self.x, self.v = x_new, v_new
-
-    def _substep_lugre(self, t: float, h: float, area) -> None:
-        """``_substep`` with LuGre friction: Heun on (x, v, pa, pb), the bristle state z by
-        its exact transition at the stage's velocity; no stiction logic, the end stops as
-        there."""
-        m = self.mass_at(t)
-        fr = self.friction
-        cyl = self.cylinder
-        pa, pb, x, v, z = self.pa, self.pb, self.x, self.v, self.z
-        mg = m * self.g_cos
-        if self.clamped:
-            self.pa, self.pb = self._pressures_at_rest(x, pa, pb, area, h)
-            self.f_friction = cyl.force(self.pa, self.pb, self.patm) + mg
-            self.acc = 0.0
-            return
-        inv_m = 1.0 / m
-        f_app = cyl.force(pa, pb, self.patm) + mg
-        _zd, ff1 = fr.force(v, z)
-        a1 = (f_app - ff1) * inv_m
-        dpa, dpb = self._pressure_rates(x, v, pa, pb, area)
-        x2, v2 = x + h * v, v + h * a1
-        z2 = fr.transition(z, v, h)
-        pa2, pb2 = pa + h * dpa, pb + h * dpb
-        f_app2 = cyl.force(pa2, pb2, self.patm) + mg
-        _zd2, ff2 = fr.force(v2, z2)
-        a2 = (f_app2 - ff2) * inv_m
-        dpa2, dpb2 = self._pressure_rates(x2, v2, pa2, pb2, area)
-        x_new = x + 0.5 * h * (v + v2)
-        v_new = v + 0.5 * h * (a1 + a2)
-        self.z = fr.transition(z, 0.5 * (v + v2), h)
-        self.pa = max(pa + 0.5 * h * (dpa + dpa2), 0.0)
-        self.pb = max(pb + 0.5 * h * (dpb + dpb2), 0.0)
-        self.acc = 0.5 * (a1 + a2)
-        self.f_friction = ff2
-        self.stuck = False
-        if x_new >= self.half:
-            x_new = self.half
-            if v_new > 0.0:
-                v_new = 0.0
-        elif x_new <= -self.half:
-            x_new = -self.half
-            if v_new < 0.0:
-                v_new = 0.0
         self.x, self.v = x_new, v_new
 
     # -- outputs
