@@ -322,7 +322,11 @@ def test_command_gap_no_longer_leaves_a_limit_cycle():
     err, ptp = _gap_run(2.55, 0.030, fc_mean_min=-40.0)
     assert err > 1.0 and ptp > 3.0                     # without the remedy: a ~5 mm limit cycle
     err, ptp = _gap_run(2.55, 0.030)
-    assert err < 0.05 and ptp < 0.2                    # with it: back to sub-0.05 mm rest
+    assert err < 0.1 and ptp < 0.2                     # with it: no limit cycle in that hold
+    # (the at-rest integral, released at each break-away, may take that hold to settle:
+    # 0.06 mm there, one slip of 0.14 mm) and sub-0.05 mm rest by the next one
+    err, ptp = _gap_run(2.55, 0.030, duration=6.5)
+    assert err < 0.05 and ptp < 0.2
 
 
 def test_command_gap_with_hardware_delay_recovers():
