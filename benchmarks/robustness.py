@@ -1,6 +1,6 @@
 """Monte Carlo robustness study: the controllers, unchanged, on N plants drawn from the tolerance table.
 
-    .venv/bin/python benchmarks/robustness.py [--n 50] [--seed 1] [--jobs 2] [--out DIR]
+    .venv/bin/python benchmarks/robustness.py [--n 50] [--seed 1] [--jobs 2] [--out results/robustness]
         [--controllers config/hardware.yaml] [--duration-step S] [--duration-sine S]
 
 Each plant is a draw of :func:`pneumrac_ros.experiments.tolerances.draws` (the table is
@@ -122,7 +122,8 @@ def main(argv=None):
     ap.add_argument('--n', type=positive_int, default=50, help='number of plants (default 50)')
     ap.add_argument('--seed', type=int, default=1, help='seed of the draws (default 1)')
     ap.add_argument('--jobs', type=positive_int, help='worker processes (default: CPU count)')
-    ap.add_argument('--out', default='robustness', help='output folder (default robustness/)')
+    ap.add_argument('--out', default='results/robustness',
+                    help='output folder (default results/robustness/)')
     ap.add_argument('--controllers', nargs='+', default=['config/hardware.yaml'], metavar='FILE',
                     help="params files over paper.yaml and the scenario ('none': paper.yaml "
                          'alone; default config/hardware.yaml)')

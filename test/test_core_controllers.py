@@ -548,3 +548,16 @@ def test_dissipative_projection_is_gamma_weighted():
     c.fcpos_hat, c.fcneg_hat = -8.0, -40.0
     c._project_dissipative()
     assert (c.fcpos_hat, c.fcneg_hat) == (16.0, -16.0)   # equal gains: the offset kept exactly
+
+
+def test_a_take_over_arms_the_step_gate_until_the_model_rests_on_r():
+    """Taking over 20 mm from the reference: the tracker's move is a transient of the loop
+    (the force loop and the valve start from wherever they are), not friction to learn."""
+    c = MracController(mrac_params(gamma2=2000.0, gamma3=2000.0))
+    c.step(0.0, -0.02, 0.0, 0.0, 0.0)
+    assert c.gate_armed and c.tracker is not None
+    _moving(c, 0.004)
+    assert c.fcpos_hat == 0.0
+    d = MracController(mrac_params())
+    d.step(0.0, 0.0, 0.0, 0.0, 0.0)                  # on r, at rest: nothing to wait for
+    assert not d.gate_armed

@@ -274,6 +274,9 @@ class MracController:
             dt = 0.0
             self.tracker = (Tracker(x, p.takeover_velocity, p.takeover_acceleration)
                             if abs(x - r) > p.takeover_tolerance else None)
+            # a take-over is a step's kind of transient: the force loop and the valve start
+            # from wherever they are, the error is not friction (adapt_gate 'step')
+            self.gate_armed = True
         elif dt > 0.0:
             m.advance(self._r_prev, dt)
         if self.tracker is not None:

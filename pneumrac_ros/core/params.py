@@ -414,10 +414,10 @@ MRAC_PARAMS = [
     # -- robustness on plants that differ from the model (README, "What the controller does")
     _p('adapt_gate', 'step', "Extended: when adapt_error_max holds the adaptation. 'always': "
        "whenever |e| exceeds it; 'step': while |e| exceeds it from a jump of r (more than "
-       'adapt_step_jump in one sample) until the model has come to rest within it of r (the '
-       "flow-limited transient of a step), and while the model is at rest (a disturbance, a "
-       "command gap); not while the model moves on a smooth reference: that error is friction "
-       'or load the estimates have yet to learn', '', choices=('always', 'step')),
+       'adapt_step_jump in one sample) or a take-over until the model has come to rest within it '
+       "of r (the flow-limited transient of a step), and while the model is at rest (a "
+       "disturbance, a command gap); not while the model moves on a smooth reference: that "
+       'error is friction or load the estimates have yet to learn', '', choices=('always', 'step')),
     _p('adapt_step_jump', 0.001, "Extended, adapt_gate 'step': a change of r larger than this in one "
        'sample is a step', 'm', lo=0.0, lo_open=True, hi=1.0),
     _p('rest_integral_release', True, 'Extended: when the piston breaks away while the model is at '
