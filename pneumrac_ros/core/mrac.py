@@ -303,8 +303,9 @@ class MracController:
             friction = self.fv_hat * xdot + self.fcpos_hat * s1 + self.fcneg_hat * s2
         if p.extended:
             self._integrate_at_rest(dt, xdot, xmd, e)
-            if self.gate_armed and abs(r - xm) <= p.adapt_error_max and abs(xmd) < p.rest_velocity:
-                self.gate_armed = False   # the model has arrived and come to rest
+            if (self.gate_armed and self.tracker is None and abs(r - xm) <= p.adapt_error_max
+                    and abs(xmd) < p.rest_velocity):
+                self.gate_armed = False   # the model has arrived on r and come to rest
         fd = mass * (xmdd + p.kv * ed + p.kp * e) - p.weight + friction + self.integral
         jerk = m.jerk(r_dot, xmdd)
         if p.extended and not p.fd_dot_acceleration:
