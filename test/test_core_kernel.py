@@ -205,8 +205,46 @@ def test_the_valve_null_offset_and_negative_area_are_bit_equal_in_c_and_python()
 
 def test_defaults_of_the_new_valve_entries_change_nothing():
     """valve_null_offset 0 and valve_area_ratio_neg 1 are the valve map as it was."""
-    from pneumrac_ros.core.valve import area_to_voltage, voltage_to_spool_command
+    from pneumrac_ros.core.valve import area_to_voltage
     for u in (-6e-6, -5.66e-6, -1e-7, 0.0, 2e-6, 5.66e-6, 9e-6):
         assert area_to_voltage(u, 5.66e-6, 0.01, 0.0, 5.66e-6 * 1.0) == area_to_voltage(u, 5.66e-6, 0.01)
-    for v in (-1.0, 0.0, 3.3, 5.0, 7.1, 10.0, 11.0):
-        assert voltage_to_spool_command(v, 0.0) == voltage_to_spool_command(v)
+
+
+REALISM = {
+    'valve': {'valve_null_offset': 0.08, 'valve_area_exponent': 1.3, 'valve_leakage_area': 5e-8,
+              'valve_flow_asymmetry': -0.1},
+    'supply': {'supply_drop': 40e3},
+    'delay': {'transport_delay_samples': 1.7},
+    'sensors': {'position_sensor_offset': 1e-4, 'position_sensor_gain_error': 0.01,
+                'pressure_a_sensor_offset': 5e3, 'pressure_b_sensor_gain_error': -0.01,
+                'velocity_noise_std': 1e-3, 'sensor_delay_samples': 1},
+    'lugre': {'friction_model': 'lugre'},
+    'lugre_clamped': {'friction_model': 'lugre', 'clamp_rod': True, 'clamp_position': 0.01},
+}
+
+
+@needs_kernel
+@pytest.mark.parametrize('name', sorted(REALISM))
+def test_every_realism_effect_is_bit_equal_in_c_and_python(name):
+    """Each effect of the bench (README "Plant realism") in both paths: every state variable,
+    the supply pressure at the valve and the LuGre deflection, every step."""
+    def run(acc):
+        plant = Plant(plant_params(**REALISM[name]), accelerated=acc)
+        rows = _open_loop(plant, 1200)
+        return rows, (plant.ps_valve, plant.z)
+    (fast, fs), (slow, ss) = run(True), run(False)
+    assert fast.tobytes() == slow.tobytes()
+    assert struct.pack('2d', *fs) == struct.pack('2d', *ss)
+    assert np.all(np.isfinite(fast))
+
+
+@needs_kernel
+def test_the_bench_plant_closed_loop_is_the_same_in_c_and_python(monkeypatch):
+    files = [P.config_path('paper.yaml'), P.scenario_path('step_60mm'),
+             P.config_path('bench.yaml'), P.config_path('hardware.yaml')]
+    values = P.load_params(files)
+    fast = runner.run(values, duration=1.0)
+    monkeypatch.setenv('PNEUMRAC_PURE_PYTHON', '1')
+    slow = runner.run(values, duration=1.0)
+    for topic in fast:
+        assert fast[topic].tobytes() == slow[topic].tobytes(), topic

@@ -116,9 +116,9 @@ def test_the_report_tells_every_run(tmp_path, monkeypatch):
                   duration=1.0, jobs=1, log=logged.append, progress=Progress(out, tty=False))
     lines = out.getvalue().splitlines()
     assert [re.sub(r': .*', '', line) for line in lines] == [
-        '[1/4] force_1hz, offline', '[2/4] step_60mm, offline',
-        '[3/4] force_1hz, ROS', '[4/4] step_60mm, ROS']
-    assert all(re.search(r': \d+\.\d s; about .+ left$', line) for line in lines[:3]), lines
-    assert re.search(r': \d+\.\d s$', lines[3]), lines
-    assert logged[0] == 'offline: 2 scenarios, 1 worker process'
+        '[1/5] force_1hz, offline', '[2/5] step_60mm, offline', '[3/5] step_60mm, bench',
+        '[4/5] force_1hz, ROS', '[5/5] step_60mm, ROS']
+    assert all(re.search(r': \d+\.\d s; about .+ left$', line) for line in lines[:4]), lines
+    assert re.search(r': \d+\.\d s$', lines[4]), lines
+    assert logged[0] == 'offline: 2 scenarios and 1 on the bench plant, 1 worker process'
     assert not any('force_1hz' in line for line in logged)    # the runs are the reporter's

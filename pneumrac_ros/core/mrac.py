@@ -9,26 +9,41 @@ filtered error (Eq. 27) and adaptation law (Eq. 36).
 
 Variants (parameter ``variant``):
 
-- ``paper``: exactly the above. At standstill the measured velocity is zero, so
-  sat1 = sat2 = 0: the friction feed-forward and the adaptation both vanish and
-  only M kp e pushes against static friction; the piston stops wherever
-  M kp |e| falls below the break-away force (about 1 mm of error here).
+- ``paper``: exactly the above. What stops it short of the target on a plant with
+  stiction and the paper's sensors (measured on step_60mm_paper, the last 0.5 s of each
+  hold): the measured velocity at rest is never zero but sensor noise (+-4 mm/s, sigma
+  2 mm/s: the mains pick-up through the differentiator), so sat1 and sat2 are each on
+  for half of the samples, at random. The friction feed-forward chatters between
+  +F_cpos^ and -F_cneg^ and averages to (F_cpos^ - F_cneg^)/2, an offset that does not
+  push in the direction of e; the adaptation sees the same random regressor and, with
+  Table 3's gamma2 = gamma3 = 50, drifts by about 0.1 N/s, too slow to matter in a 2 s
+  hold. What is left against static friction is M kp e, and the piston stays where it
+  falls below the break-away force (0.58 mm of error on average there, 0.76 mm worst).
 - ``extended`` (default) adds, each switchable:
-  * the at-rest remedy: when |x'| < ``rest_velocity``, the friction direction
-    in H (and so in Eq. 20 and Eq. 36) is taken from the error, as a smooth sign
-    sat(e / ``rest_error``), instead of from the (zero or noise-dominated)
-    velocity. At rest the static friction of the plant opposes the net applied
-    force, whose direction is that of e, so this is the regressor the friction
-    really has. The Coulomb estimate of that direction keeps adapting at rest:
-    with e' ~ 0, Eq. 36 then integrates eta*e, which is integral action on the
-    position error that lives in the adaptive parameters, and it stops where
-    the sign of e changes. Optional plain integral action at rest
-    (``rest_integral_gain``) is also there, off by default.
-  * a dead zone on e1 (``e1_dead_zone``): no adaptation on sensor noise;
-  * projection of each estimate onto [fv_min, fv_max] / [fc_min, fc_max], and of
-    the mean Coulomb estimate (F_cpos^ + F_cneg^)/2 onto >= ``fc_mean_min``
-    (dissipative friction; the offset F_cpos^ - F_cneg^ stays free; asymmetric
-    model only);
+  * the at-rest remedy: when |x'| < ``rest_velocity`` (above the velocity noise), the
+    friction direction in H (and so in Eq. 20 and Eq. 36) is taken from the error, as a
+    smooth sign sat(e / ``rest_error``), instead of from the noise-dominated velocity: at
+    rest the static friction of the plant opposes the net applied force, whose direction
+    is that of e. With ``adapt_at_rest`` (off by default) the Coulomb estimate of that
+    direction also keeps adapting at rest. Integral action on e while the model and the
+    piston are at rest (``rest_integral_gain``, on by default, clamped to
+    ``rest_integral_limit``, restarted at every new move) supplies the Stribeck excess and
+    any static offset; it is released when the piston breaks away
+    (``rest_integral_release``), and optionally reset when e changes sign
+    (``rest_integral_reset``, off);
+  * adaptation only where it measures friction: none at rest, none while |e| exceeds
+    ``adapt_error_max`` during the flow-limited transient of a step (``adapt_gate``:
+    'step' arms that hold at a jump of r and lifts it when model and piston have arrived;
+    'always' holds whenever |e| is large, which on a smooth reference blocks exactly the
+    large errors a plant with unmodelled offsets needs to learn from);
+  * a dead zone on e1 (``e1_dead_zone``, above the sensor model's velocity noise);
+  * projection of each estimate onto [fv_min, fv_max] / [fc_min, fc_max], and of the mean
+    Coulomb estimate (F_cpos^ + F_cneg^)/2 onto >= ``fc_mean_min`` (dissipative
+    friction; in the metric of Eq. 30, so the offset F_cpos^ - F_cneg^ is kept exactly
+    when gamma2 = gamma3; asymmetric model only);
+  * ``fd_dot_acceleration``: whether fd_dot, the force law's feed-forward, carries the
+    measured acceleration (on by default, as the derivative of Eq. 20; config/hardware.yaml
+    turns it off: with 1-3 ms of loop delay it feeds a 40 Hz limit cycle of the force loop);
   * ``freeze_adaptation`` (and a hold the node uses while its input is stale).
 - ``coulomb_model = symmetric``: one Coulomb parameter Fc^ sgn(x') (adapted with
   gamma2), the ablation of section 4; it is reported in both fcpos_hat and
@@ -99,6 +114,10 @@ class MracParams:
     takeover_velocity: float
     takeover_acceleration: float
     takeover_tolerance: float
+    adapt_gate: str
+    adapt_step_jump: float
+    rest_integral_release: bool
+    fd_dot_acceleration: bool
     extended: bool = field(init=False)
     symmetric: bool = field(init=False)
     weight: float = field(init=False)
@@ -204,6 +223,7 @@ class MracController:
         step restarts the reference model at the measured position, at rest."""
         self.started = False
         self.integral = 0.0
+        self.gate_armed = False      # adapt_gate 'step': a step's transient is under way
         self.last: MracOutput | None = None
         self.tracker: Tracker | None = None   # the take-over's reference until it is on r
 
@@ -254,6 +274,9 @@ class MracController:
             dt = 0.0
             self.tracker = (Tracker(x, p.takeover_velocity, p.takeover_acceleration)
                             if abs(x - r) > p.takeover_tolerance else None)
+            # a take-over is a step's kind of transient: the force loop and the valve start
+            # from wherever they are, the error is not friction (adapt_gate 'step')
+            self.gate_armed = True
         elif dt > 0.0:
             m.advance(self._r_prev, dt)
         if self.tracker is not None:
@@ -262,6 +285,8 @@ class MracController:
                 self.tracker = None
             else:
                 r, r_dot = r_now, self.tracker.v
+        if dt > 0.0 and abs(r - self._r_prev) > p.adapt_step_jump:
+            self.gate_armed = True
         self._r_prev = r
         mass = p.mass
         xm, xmd = m.xm, m.xm_dot
@@ -278,9 +303,15 @@ class MracController:
             friction = self.fv_hat * xdot + self.fcpos_hat * s1 + self.fcneg_hat * s2
         if p.extended:
             self._integrate_at_rest(dt, xdot, xmd, e)
+            if (self.gate_armed and self.tracker is None and abs(r - xm) <= p.adapt_error_max
+                    and abs(xmd) < p.rest_velocity):
+                self.gate_armed = False   # the model has arrived on r and come to rest
         fd = mass * (xmdd + p.kv * ed + p.kp * e) - p.weight + friction + self.integral
         jerk = m.jerk(r_dot, xmdd)
-        fd_dot = mass * (jerk + p.kv * (xmdd - xddot) + p.kp * ed) + self.fv_hat * xddot
+        if p.extended and not p.fd_dot_acceleration:
+            fd_dot = mass * (jerk + p.kv * xmdd + p.kp * ed)
+        else:
+            fd_dot = mass * (jerk + p.kv * (xmdd - xddot) + p.kp * ed) + self.fv_hat * xddot
         out = MracOutput(fd, fd_dot, xm, xmd, xmdd, e, ed, e1,
                          self.fv_hat, self.fcpos_hat,
                          self.fcpos_hat if symmetric else self.fcneg_hat)
@@ -288,7 +319,7 @@ class MracController:
             # At rest the measured velocity is sensor noise: x' e1 ~ -x'^2 would drag
             # F_v^ down and the noisy sign would move the Coulomb terms, so (extended,
             # adapt_at_rest false) the estimates learn during motion only.
-            self._adapt(dt, xdot, s1, s2, e, e1)
+            self._adapt(dt, xdot, s1, s2, e, e1, xmd)
         self.last = out
         return out
 
@@ -306,7 +337,12 @@ class MracController:
         vr = p.rest_velocity
         if abs(xm_dot) >= vr:
             self.integral = 0.0
-        elif abs(xdot) < vr and p.rest_integral_gain > 0.0:
+        elif abs(xdot) >= vr:
+            if p.rest_integral_release:
+                # broke away: sliding friction is Coulomb, the integral's static excess would
+                # carry the piston past the target (stick-slip hunting)
+                self.integral = 0.0
+        elif p.rest_integral_gain > 0.0:
             if e * self.integral < 0.0 and p.rest_integral_reset:
                 # the piston crossed the target: a wound-up integral would push it
                 # on and start a stick-slip hunt; restart from zero (Clegg-style reset)
@@ -314,15 +350,19 @@ class MracController:
             lim = p.rest_integral_limit
             self.integral = min(max(self.integral + p.rest_integral_gain * e * dt, -lim), lim)
 
-    def _adapt(self, dt: float, xdot: float, s1: float, s2: float, e: float, e1: float) -> None:
+    def _adapt(self, dt: float, xdot: float, s1: float, s2: float, e: float, e1: float,
+               xm_dot: float = 0.0) -> None:
         """Eq. 36 over dt with the regressor (s1, s2), and the extended variant's rules."""
         p = self.config
         if self.hold:  # the node's watchdog: a safety hold in every variant
             return
         extended = p.extended
-        if extended and (p.freeze_adaptation or abs(e1) < p.e1_dead_zone
-                         or abs(e) > p.adapt_error_max):
-            return
+        if extended:
+            if abs(e) > p.adapt_error_max and (p.adapt_gate == 'always' or self.gate_armed
+                                                or abs(xm_dot) < p.rest_velocity):
+                return   # a step's transient, or a disturbance about a model at rest
+            if p.freeze_adaptation or abs(e1) < p.e1_dead_zone:
+                return
         k = dt * e1 / p.mass
         self.fv_hat += p.gamma1 * xdot * k
         if p.symmetric:
@@ -341,14 +381,18 @@ class MracController:
 
         (F_cpos^ + F_cneg^)/2 is the friction that opposes motion in both directions;
         (F_cpos^ - F_cneg^)/2 is a constant offset (an unmodelled gravity load, section
-        5.3) and stays free. An oscillation about a model at rest (e' = -x') drives both
-        estimates down through Eq. 36 (sat1 e1 and sat2 e1 ~ -|x'|), and a negative mean
-        turns the feed-forward into a relay that pushes along the velocity and sustains
-        the oscillation (benchmarks/command_gaps.py). The mean is projected onto
-        >= fc_mean_min by shifting both estimates equally (the Euclidean projection onto
-        the half-plane, gamma2 = gamma3), so the offset is kept. The symmetric model (the
-        ablation of section 4) is left to fc_min: its one parameter has to carry the
-        offset too, and roaming is what that ablation shows.
+        5.3). An oscillation about a model at rest (e' = -x') drives both estimates down
+        through Eq. 36 (sat1 e1 and sat2 e1 ~ -|x'|), and a negative mean turns the
+        feed-forward into a relay that pushes along the velocity and sustains the
+        oscillation (benchmarks/command_gaps.py). The mean is projected onto
+        >= fc_mean_min, in the metric of the Lyapunov function of Eq. 30 (a~' Gamma^-1 a~):
+        the point of the half-plane nearest in that metric moves F_cpos^ by
+        2 d gamma2 / (gamma2 + gamma3) and F_cneg^ by 2 d gamma3 / (gamma2 + gamma3) for a
+        deficit d of the mean, so V does not grow (the projection's usual guarantee). With
+        gamma2 = gamma3 (paper.yaml) both move by d and the offset is kept exactly; with
+        one gain zero that estimate is not adapted and stays, the other carries it all. The
+        symmetric model (the ablation of section 4) is left to fc_min: its one parameter
+        has to carry the offset too, and roaming is what that ablation shows.
         """
         p = self.config
         if p.symmetric:
@@ -357,8 +401,14 @@ class MracController:
         deficit = lo - 0.5 * (self.fcpos_hat + self.fcneg_hat)
         if deficit <= 0.0:
             return
+        g2, g3 = p.gamma2, p.gamma3
+        if g2 == g3:
+            dp = dn = deficit
+        else:
+            dp = 2.0 * deficit * g2 / (g2 + g3)
+            dn = 2.0 * deficit * g3 / (g2 + g3)
         hi = p.fc_max
-        fcp, fcn = self.fcpos_hat + deficit, self.fcneg_hat + deficit
+        fcp, fcn = self.fcpos_hat + dp, self.fcneg_hat + dn
         if fcp > hi:
             fcp, fcn = hi, fcn + (fcp - hi)
         elif fcn > hi:

@@ -299,9 +299,9 @@ PLANT_PARAMS = [
     _p('sensor_noise', True, 'Master switch of every sensor noise source', '', read_only=True),
     _p('noise_seed', 1, 'Seed of the sensor noise generator (a seed makes a run reproducible)', '', lo=0, read_only=True),
     _p('position_noise_std', 3.0e-6, 'White noise of the potentiometer reading (1 sigma)', 'm', lo=0.0, read_only=True),
-    _p('mains_noise_60hz', 2.0e-5, 'Amplitude of the 60 Hz mains pick-up on the position signal '
+    _p('mains_noise_60hz', 1.5e-5, 'Amplitude of the 60 Hz mains pick-up on the position signal '
        '(section 5.2 spectrum)', 'm', lo=0.0, read_only=True),
-    _p('mains_noise_180hz', 8.0e-6, 'Amplitude of the 180 Hz mains harmonic on the position signal', 'm',
+    _p('mains_noise_180hz', 6.0e-6, 'Amplitude of the 180 Hz mains harmonic on the position signal', 'm',
        lo=0.0, read_only=True),
     _p('position_quantization', 3.05e-6, 'Position ADC step: Midori LP-100F 100 mm on 10 V, '
        'PCI-6031E 16 bit on +-10 V', 'm', lo=0.0, read_only=True),
@@ -309,8 +309,52 @@ PLANT_PARAMS = [
     _p('pressure_quantization', 30.5, 'Pressure ADC step: 10 bar on 10 V, 16 bit on +-10 V', 'Pa', lo=0.0, read_only=True),
     _p('velocity_filter_hz', 33.0, 'Analog differentiating filter roll-off (section 5)', 'Hz', lo=0.1, read_only=True),
     _p('acceleration_filter_hz', 30.0, 'Digital differentiating filter roll-off (section 5)', 'Hz', lo=0.1, read_only=True),
-    _p('valve_null_offset', 0.0, 'Null offset of the true valve: its spool is centred at 5 V plus this '
-       '(an MPYE-5 as delivered is within about +-0.1 V); 0: the nominal null', 'V', lo=-1.0, hi=1.0),
+    # -- a plant that differs from the controllers' model as a real bench does (README, "Plant
+    # realism"; config/bench.yaml). Every entry's default leaves the plant as above, bit for bit.
+    _p('valve_null_offset', 0.0, 'Valve: the spool is centred at 5 V + this (null offset of the valve '
+       'electronics; the MPYE-5 data sheet allows about +-0.1 V)', 'V', lo=-1.0, hi=1.0, read_only=True),
+    _p('valve_area_exponent', 1.0, 'Valve: orifice area grows as (opening beyond the dead band)^n of '
+       'full travel (1: linear; > 1: progressive, as round ports open)', '', lo=0.5, hi=3.0,
+       read_only=True),
+    _p('valve_leakage_area', 0.0, 'Valve: area of each of the four metering paths when closed (spool '
+       'clearance leakage at null; it adds to the opening area)', 'm^2', lo=0.0, hi=1.0e-4,
+       read_only=True),
+    _p('valve_flow_asymmetry', 0.0, 'Valve: the paths a positive spool opens (supply -> a, b -> '
+       'exhaust) get (1 + this) of the area, those a negative spool opens (1 - this)', '',
+       lo=-0.5, hi=0.5, read_only=True),
+    _p('supply_drop', 0.0, 'Supply line: drop of the supply pressure at the valve while it draws the '
+       'choked flow of its full opening to atmosphere; quadratic in the flow drawn (turbulent line)',
+       'Pa', lo=0.0, hi=1.0e6, read_only=True),
+    _p('transport_delay_samples', 0.0, 'Loop: the valve gets each command this many sample periods '
+       'late (DAQ output latency, a loop of processes); fractional, resolved to a physics substep',
+       '', lo=0.0, hi=100.0, read_only=True),
+    _p('sensor_delay_samples', 0, 'Sensors: every measured channel reaches the state this many sample '
+       'periods late (ADC pipeline, anti-aliasing filters), still stamped with the current time', '',
+       lo=0, hi=100, read_only=True),
+    _p('position_sensor_offset', 0.0, 'Sensors: offset of the potentiometer reading (calibration '
+       'error of its zero)', 'm', lo=-0.01, hi=0.01, read_only=True),
+    _p('position_sensor_gain_error', 0.0, 'Sensors: relative scale error of the potentiometer '
+       '(0.01: it reads 1 % long)', '', lo=-0.2, hi=0.2, read_only=True),
+    _p('pressure_a_sensor_offset', 0.0, 'Sensors: offset of the chamber a transducer (SDE-16: zero '
+       'error up to about 1 % of its 10 bar span)', 'Pa', lo=-1.0e5, hi=1.0e5, read_only=True),
+    _p('pressure_a_sensor_gain_error', 0.0, 'Sensors: relative scale error of the chamber a '
+       'transducer', '', lo=-0.2, hi=0.2, read_only=True),
+    _p('pressure_b_sensor_offset', 0.0, 'Sensors: offset of the chamber b transducer', 'Pa',
+       lo=-1.0e5, hi=1.0e5, read_only=True),
+    _p('pressure_b_sensor_gain_error', 0.0, 'Sensors: relative scale error of the chamber b '
+       'transducer', '', lo=-0.2, hi=0.2, read_only=True),
+    _p('velocity_noise_std', 0.0, 'Sensors: white noise the analog differentiator and its ADC channel '
+       'add to the sampled velocity (1 sigma; with sensor_noise)', 'm/s', lo=0.0, hi=1.0,
+       read_only=True),
+    _p('friction_model', 'karnopp', "Friction: 'karnopp' (Eq. 1 sliding, stiction below the "
+       "break-away force) or 'lugre' (bristle state: pre-sliding spring, rate-dependent break-away, "
+       'steady-state friction = Eq. 1)', '', choices=('karnopp', 'lugre'), read_only=True),
+    _p('lugre_stiffness', 1.5e5, 'Friction, lugre: bristle stiffness sigma_0 (pre-sliding '
+       'displacement = force / sigma_0: ~30 um at the break-away force)', 'N/m', lo=0.0,
+       lo_open=True, hi=1.0e8, read_only=True),
+    _p('lugre_damping', 400.0, 'Friction, lugre: bristle damping sigma_1 at rest (faded with '
+       'exp(-(v/v_s)^2) while sliding); ~sqrt(sigma_0 M), a damped pre-sliding mode', 'N*s/m',
+       lo=0.0, hi=1.0e5, read_only=True),
 ]
 
 FORCE_PARAMS = [
@@ -363,11 +407,14 @@ MRAC_PARAMS = [
        'an unmodelled gravity offset, section 5.3)', 'N'),
     _p('fc_max', 40.0, 'Extended: upper bound of the Coulomb estimates', 'N'),
     _p('fc_mean_min', 0.0, 'Extended: lower bound of the mean (F_cpos^ + F_cneg^)/2 of the Coulomb '
-       'estimates, the friction that opposes motion both ways; both are shifted equally, the offset '
-       'F_cpos^ - F_cneg^ stays free. A negative mean is a relay pushing along the velocity that '
-       'sustains a limit cycle (benchmarks/command_gaps.py); asymmetric model only; fc_min (-40) turns it '
-       'off', 'N'),
-    _p('e1_dead_zone', 2.0e-4, 'Extended: no adaptation while |e1| is below this (sensor noise)', 'm/s',
+       'estimates, the friction that opposes motion both ways; projected in the metric of Eq. 30 '
+       '(F_cpos^ moves by 2 d gamma2/(gamma2 + gamma3), F_cneg^ by 2 d gamma3/(gamma2 + gamma3)), '
+       'so with gamma2 = gamma3 both shift equally and the offset F_cpos^ - F_cneg^ stays. A negative '
+       'mean is a relay pushing along the velocity that sustains a limit cycle '
+       '(benchmarks/command_gaps.py); asymmetric model only; fc_min (-40) turns it off', 'N'),
+    _p('e1_dead_zone', 4.0e-3, 'Extended: no adaptation while |e1| is below this: above the sensor '
+       "model's velocity noise at rest (paper.yaml: the 15/6 um mains pick-up through the 33 Hz "
+       'differentiator peaks at 3.9 mm/s; SensorModel.velocity_noise_peak)', 'm/s',
        lo=0.0),
     _p('adapt_error_max', 0.002, 'Extended: no adaptation while |e| exceeds this: a large model-following '
        'error during a fast transient comes from the flow-limited valve, not from friction', 'm',
@@ -394,6 +441,24 @@ MRAC_PARAMS = [
        lo=0.0, lo_open=True, hi=50.0),
     _p('takeover_tolerance', 0.001, 'Take-over: a gap to the reference below this needs no move (the '
        'reference model closes it smoothly)', 'm', lo=0.0, hi=0.1),
+    # -- robustness on plants that differ from the model (README, "What the controller does")
+    _p('adapt_gate', 'step', "Extended: when adapt_error_max holds the adaptation. 'always': "
+       "whenever |e| exceeds it; 'step': while |e| exceeds it from a jump of r (more than "
+       'adapt_step_jump in one sample) or a take-over until the model has come to rest within it '
+       "of r (the flow-limited transient of a step), and while the model is at rest (a "
+       "disturbance, a command gap); not while the model moves on a smooth reference: that "
+       'error is friction or load the estimates have yet to learn', '', choices=('always', 'step')),
+    _p('adapt_step_jump', 0.001, "Extended, adapt_gate 'step': a change of r larger than this in one "
+       'sample is a step', 'm', lo=0.0, lo_open=True, hi=1.0),
+    _p('rest_integral_release', True, 'Extended: when the piston breaks away while the model is at '
+       'rest (|x\'| reaches rest_velocity), the at-rest integral is released (set to zero): it '
+       'held the static friction, which sliding friction no longer needs, and kept it pushing '
+       'would carry the piston past the target into stick-slip hunting', ''),
+    _p('fd_dot_acceleration', True, "Extended: the rate of the desired force (fd_dot, the force "
+       "law's feed-forward) carries the measured acceleration (M kv x'' and F_v^ x''), as the "
+       "derivative of Eq. 20 does; false: the reference model's terms only, so the force law "
+       'does not differentiate a lagged, noisy acceleration (a 40 Hz limit cycle of the force '
+       'loop with 2-3 ms of loop delay)', ''),
 ]
 
 REFERENCE_PARAMS = [
