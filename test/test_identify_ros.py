@@ -185,7 +185,10 @@ def test_hardware_bridge_with_the_emulated_device_writes_a_usable_file(tmp_path,
     finally:
         procs.stop_all()
     text = procs.log('axis_identifier')
-    if code != 0 and other > BUSY_LIMIT and 'stale state' in text:
+    # starved: the state stopped coming, or the identifier's commands did (the bridge's
+    # command_timeout_s fault, which the identifier then meets as no motion)
+    starved = 'stale state' in text or 'command_timeout' in procs.log('bridge')
+    if code != 0 and other > BUSY_LIMIT and starved:
         pytest.skip(f'machine busy (other work used {other:.0%} of the CPUs; SCHED_RR: {RT}): the '
                     f'realtime run was starved: {text.splitlines()[-1]}')
     assert code == 0, procs.tails()

@@ -14,6 +14,7 @@
   first sample.
 """
 
+import math
 import os
 import signal
 import subprocess
@@ -63,20 +64,47 @@ def _assert_no_jump(truth, x_before, who):
     assert np.abs(truth[:, 1] - truth[0, 1]).max() < 0.012, f'the piston jumped when {who} came back'
 
 
+# The reference of the kill -9 test: step_60mm slowed to 7.5 s a level (r steps at 0.5 + 7.5 k s),
+# so that no window the test judges meets one of the scenario's own steps.
+LEVEL_S = 7.5
+
+
+@pytest.fixture
+def udp_context(ros_domain, monkeypatch):
+    """A context, and the nodes this test starts, on Fast DDS's UDP transport only. After a
+    participant was SIGKILLed, the shared-memory transport can stall the publishers of its
+    peers for a second or so (the loop pauses, and this collector missed force commands);
+    the loop's rules hold on either transport, the test's view of them is steadier on UDP
+    (README, "Known limits")."""
+    from conftest import context_on
+    monkeypatch.setenv('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
+    yield from context_on(ros_domain)
+
+
 @pytest.mark.ros
 @pytest.mark.slow
-def test_kill_9_of_a_controller_nulls_the_valve_and_a_restart_takes_over(ros_context, tmp_path):
+def test_kill_9_of_a_controller_nulls_the_valve_and_a_restart_takes_over(udp_context, tmp_path):
+    ros_context = udp_context
     collector, executor = _collector(ros_context, (c.STATE, c.FORCE_CMD, c.VALVE_CMD, c.MRAC_STATE,
                                                    c.PLANT_TRUTH))
-    files = [PAPER, STEP, REALTIME]
+    # (a file, not -p: the scenario file's /**/reference_generator section would win over -p)
+    slow = tmp_path / 'slow_levels.yaml'
+    slow.write_text(f'/**/reference_generator:\n  ros__parameters:\n    frequency: {0.5 / LEVEL_S!r}\n')
+    files = [PAPER, STEP, REALTIME, str(slow)]
     endless = ['-p', 'duration:=0.0']
     procs = {}
+
+    def sample_time_past(t, what):
+        spin_until(executor, lambda: collector.latest(c.STATE) > t, 60.0, what)
+
     try:
-        for name in ('force_controller', 'mrac_controller', 'reference_generator'):
+        for name in ('force_controller', 'mrac_controller'):
             procs[name] = start_node(name, files, endless, log_dir=tmp_path)
+        procs['reference_generator'] = start_node('reference_generator', files, endless,
+                                                  log_dir=tmp_path)
         procs['plant_sim'] = start_node('plant_sim', files, endless + ['-p', 'state_subscribers:=4'],
                                         log_dir=tmp_path)
-        spin_until(executor, lambda: collector.latest(c.STATE) > 3.0, 60.0, '3 s of the loop')
+        sample_time_past(3.0, '3 s of the loop (the axis holding +30 mm)')
 
         # kill -9 the MRAC while the axis holds a level: the valve goes to null
         t_kill = collector.latest(c.STATE)
@@ -86,14 +114,21 @@ def test_kill_9_of_a_controller_nulls_the_valve_and_a_restart_takes_over(ros_con
         # SIGKILLed: the loop then pauses; the rule is in sample time)
         spin_until(executor, lambda: collector.latest(c.VALVE_CMD) > t_kill + 0.7, 30.0,
                    '0.7 s of sample time after the kill')
-        t_last_fd = _rows(collector, c.FORCE_CMD)[-1, 0]
+        # (this collector may miss the dead MRAC's last force commands, which the force
+        # controller did get: judge by the valve commands alone)
         valve = _rows(collector, c.VALVE_CMD)
-        after = valve[valve[:, 0] > t_last_fd + WATCHDOG_S + 0.01]
-        assert len(after) > 300, 'the force controller stopped commanding'
-        assert np.all(after[:, 2] == 5.0) and np.all(after[:, 1] == 0.0), 'the valve is not at null'
-        assert t_last_fd - t_kill < 0.1
+        at_null = (valve[:, 2] == 5.0) & (valve[:, 1] == 0.0)
+        assert not np.all(at_null), 'the valve never left null'
+        last_open = np.flatnonzero(~at_null)[-1]
+        t_null = valve[last_open + 1, 0] if last_open + 1 < len(valve) else math.inf
+        assert t_null - t_kill < 0.1 + WATCHDOG_S + 0.02, \
+            f'the valve was not at null {0.1 + WATCHDOG_S:g} s after the kill (t_kill = {t_kill:.3f} s, ' \
+            f'last open command at {valve[last_open, 0]:.3f} s)'
+        assert len(valve) - last_open > 300, 'the force controller stopped commanding'
 
-        # a new MRAC takes the axis over: no jump
+        # the scenario steps to -30 mm while the MRAC is gone; a new MRAC takes the axis over
+        # from +30 mm: no jump, and the model approaches r at the take-over speed
+        sample_time_past(LEVEL_S + 0.6, 'the step of r while the MRAC is gone')
         x_before = _rows(collector, c.PLANT_TRUTH)[-1, 1]
         n_fd = len(collector.rows[c.FORCE_CMD])
         procs['mrac_controller'] = start_node('mrac_controller', files, endless, log_dir=tmp_path)
@@ -103,17 +138,33 @@ def test_kill_9_of_a_controller_nulls_the_valve_and_a_restart_takes_over(ros_con
         # when the valve left null (the new MRAC's first commands may reach the force
         # controller before this collector has matched the new publisher)
         valve = _rows(collector, c.VALVE_CMD)
-        t_resume = valve[(valve[:, 0] > t_last_fd + 0.2) & (valve[:, 2] != 5.0), 0][0]
+        t_resume = valve[(valve[:, 0] > t_null) & (valve[:, 2] != 5.0), 0][0]
+        assert t_resume + 2.0 < 2 * LEVEL_S + 0.5, \
+            f'the new MRAC took until t = {t_resume:.3f} s to start: the next step of r is in its window'
         first = truth[(truth[:, 0] >= t_resume) & (truth[:, 0] < t_resume + 0.2)]
         _assert_no_jump(first, x_before, 'the MRAC')
+        # the axis closes the 60 mm gap to the reference at the take-over speed (peaks of
+        # 2-3 times that as it slips from stiction at this low speed; a step moves at 1 m/s) and
+        # arrives: 1.2 s at 0.05 m/s, 0.1 s of ramps, time to settle
+        p = P.defaults('mrac_controller')
+        spin_until(executor, lambda: collector.latest(c.PLANT_TRUTH) > t_resume + 2.0, 30.0,
+                   '2 s of the take-over')
+        truth = _rows(collector, c.PLANT_TRUTH)
+        approach = truth[(truth[:, 0] >= t_resume) & (truth[:, 0] < t_resume + 2.0)]
+        assert np.abs(approach[:, 2]).max() < 5.0 * p['takeover_velocity'], \
+            f'the take-over moved the axis at {np.abs(approach[:, 2]).max():.3f} m/s'
+        assert abs(approach[-1, 1] + 0.03) < 5e-4, f'the take-over ended at {approach[-1, 1] * 1e3:.2f} mm'
+        # and the MRAC's model-following error as this collector heard it (it may match the
+        # new MRAC's publisher seconds late): the force loop, at null for seconds, needs a
+        # moment to build up force and the fresh estimates start from zero: a few mm at worst
         mstate = _rows(collector, c.MRAC_STATE)
-        resumed = mstate[mstate[:, 0] >= t_resume]
-        # the scenario went on while the MRAC was gone: the model closes the gap to the
-        # reference at the take-over speed; the force loop, at null for seconds, needs a
-        # moment to build up force (a few mm behind at worst, against ~60 mm for a step)
-        assert np.abs(resumed[:500, 4]).max() < 0.005, 'model-following error after the take-over'
+        resumed = mstate[(mstate[:, 0] >= t_resume) & (mstate[:, 0] < t_resume + 2.0)]
+        assert np.abs(resumed[:, 4]).max(initial=0.0) < 0.005, \
+            f'model-following error after the take-over: {np.abs(resumed[:, 4]).max() * 1e3:.2f} mm'
 
-        # kill -9 the force controller: the plant's own watchdog puts the valve at null
+        # kill -9 the force controller while the axis holds +30 mm (the step of r at 15.5 s
+        # settled): the plant's own watchdog puts the valve at null
+        sample_time_past(2 * LEVEL_S + 1.5, 'the axis holding +30 mm again')
         procs['force_controller'].send_signal(signal.SIGKILL)
         procs['force_controller'].wait()
         t_kill = collector.latest(c.STATE)
@@ -128,9 +179,14 @@ def test_kill_9_of_a_controller_nulls_the_valve_and_a_restart_takes_over(ros_con
         spin_until(executor, lambda: len(collector.rows[c.VALVE_CMD]) > n_valve + 1000, 60.0,
                    '1 s of the new force controller')
         truth = _rows(collector, c.PLANT_TRUTH)
-        # when the spool left null (the plant's truth: the new force controller's first
-        # commands can come before this collector has matched its publisher)
-        t_resume = truth[(truth[:, 0] > t_kill + 0.7) & (np.abs(truth[:, 7]) > 0.02), 0][0]
+        # when the new force controller took over: its first command this collector heard,
+        # or, if the collector matched its publisher late, the spool leaving null (the plant's
+        # truth; at rest on r its commands may well stay near null)
+        valve = _rows(collector, c.VALVE_CMD)
+        t_resume = min(valve[valve[:, 0] > t_kill + 0.7, 0].min(initial=math.inf),
+                       truth[(truth[:, 0] > t_kill + 0.7) & (np.abs(truth[:, 7]) > 0.02), 0].min(initial=math.inf))
+        assert t_resume + 0.2 < 3 * LEVEL_S + 0.5, \
+            f'the new force controller took until t = {t_resume:.3f} s to start: the next step of r is in its window'
         first = truth[(truth[:, 0] >= t_resume) & (truth[:, 0] < t_resume + 0.2)]
         _assert_no_jump(first, x_before, 'the force loop')
     finally:
@@ -139,8 +195,6 @@ def test_kill_9_of_a_controller_nulls_the_valve_and_a_restart_takes_over(ros_con
         collector.destroy_node()
     for name in ('plant_sim', 'reference_generator'):
         assert 'Traceback' not in result[name][1], result[name][1][-2000:]
-
-
 
 
 @pytest.mark.ros
