@@ -75,7 +75,7 @@ def udp_context(ros_domain, monkeypatch):
     participant was SIGKILLed, the shared-memory transport can stall the publishers of its
     peers for a second or so (the loop pauses, and this collector missed force commands);
     the loop's rules hold on either transport, the test's view of them is steadier on UDP
-    (README, "Known limits")."""
+    (README, "Safe under hostile input")."""
     from conftest import context_on
     monkeypatch.setenv('FASTDDS_BUILTIN_TRANSPORTS', 'UDPv4')
     yield from context_on(ros_domain)
