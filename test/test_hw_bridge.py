@@ -389,6 +389,7 @@ class Probe(Node):
         self.mrac_params = self.create_client(GetParameters, '/mrac_controller/get_parameters')
         self.commanding = None      # a voltage while the test stands in for the controllers
         self.stamp = None           # where its stamps come from (default: the newest state)
+        self._requests = []         # (client, request, box): sent from the executor's thread
         self.create_timer(0.005, self._on_command_timer)
 
     @staticmethod
@@ -416,6 +417,10 @@ class Probe(Node):
         self.counters = dict(zip(msg.layout.dim[0].label.split(','), msg.data))
 
     def _on_command_timer(self):
+        with self.lock:
+            requests, self._requests = self._requests, []
+        for client, request, box in requests:
+            box['future'] = client.call_async(request)
         if self.commanding is None:
             return
         t = self.stamp() if self.stamp is not None else max(self.last_t.get(c.STATE, 0.0), 0.0)
@@ -452,10 +457,16 @@ class Probe(Node):
         return None
 
     def call(self, client, request, timeout=5.0):
+        """Send ``request`` and wait for the answer. The request is sent from the executor's
+        thread, which also takes the response: a client's send and take are not safe from
+        two threads at once (a segfault of the test process, seen once in a full run)."""
         assert client.wait_for_service(timeout_sec=timeout), f'{client.srv_name} not available'
-        future = client.call_async(request)
-        assert _wait(future.done, timeout), f'{client.srv_name}: no answer'
-        return future.result()
+        box = {}
+        with self.lock:
+            self._requests.append((client, request, box))
+        assert _wait(lambda: 'future' in box and box['future'].done(), timeout), \
+            f'{client.srv_name}: no answer'
+        return box['future'].result()
 
     def clear_fault(self):
         return self.call(self.clear_client, Trigger.Request())
