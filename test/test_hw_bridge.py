@@ -233,8 +233,14 @@ RT = _rt_permitted()
 RT_PRIORITY = 20
 
 
-def _rt():
-    return ['chrt', '-r', str(RT_PRIORITY)] if RT else []
+#: The bridge a step above the rest: its safety thread must never wait for a core behind
+#: another SCHED_RR process of the same priority (a round-robin slice is 100 ms; a 59 ms
+#: wait is a stall fault, seen in a full run).
+BRIDGE_RT_PRIORITY = RT_PRIORITY + 10
+
+
+def _rt(priority=RT_PRIORITY):
+    return ['chrt', '-r', str(priority)] if RT else []
 
 
 def _wait(predicate, timeout, step=0.01):
@@ -270,7 +276,9 @@ class Processes:
         return self.procs[name]
 
     def node(self, name, module, *ros_args, rt=False):
-        return self.start(name, [*(_rt() if rt else []), sys.executable, '-m',
+        """``rt``: True for SCHED_RR at RT_PRIORITY (where permitted), or a priority."""
+        priority = RT_PRIORITY if rt is True else rt
+        return self.start(name, [*(_rt(priority) if rt else []), sys.executable, '-m',
                                  f'pneumrac_ros.nodes.{module}', '--ros-args', *ros_args])
 
     def emulator(self, name, *args, rt=False):
@@ -326,7 +334,7 @@ CONTROLLER_ARGS = ['--params-file', PAPER, '--params-file', STEP, '--params-file
 
 def _start_loop(procs, ports):
     """The bridge and the three controllers (the emulator comes when they are connected)."""
-    procs.node('bridge', 'hardware_bridge', *_bridge_args(ports), rt=True)
+    procs.node('bridge', 'hardware_bridge', *_bridge_args(ports), rt=BRIDGE_RT_PRIORITY)
     procs.node('force_controller', 'force_controller', *CONTROLLER_ARGS, rt=True)
     procs.node('mrac_controller', 'mrac_controller', *CONTROLLER_ARGS, rt=True)
     procs.node('reference_generator', 'reference_generator', *CONTROLLER_ARGS, rt=True)
