@@ -100,7 +100,7 @@ def test_an_application_drives_the_axis(ros_context, tmp_path):
         spin_until(executor, lambda: app.in_position[-1][1], 10.0, 'the axis standing at start')
         for goal in (0.020, 0.0, -0.020):
             t_complete, final, overshoot = _settle(app, executor, goal)
-            # (the floor is 1 s: benchmarks/goals.py measures it, 0.4-1.07 s here; the
+            # (the floor is 1 s: benchmarks/goals.py measures it, 0.40-1.18 s here; the
             # test's bound holds on a slow machine and still fails a move that never completes)
             assert t_complete < 2.0, f'{goal}: in_position after {t_complete:.2f} s'
             assert abs(final - goal) < 5e-5, f'{goal}: settled at {final}'
