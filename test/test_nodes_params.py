@@ -18,7 +18,7 @@ import time
 
 import pytest
 from rclpy.node import Node
-from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter import Parameter, parameter_dict_from_yaml_file, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
@@ -267,11 +267,17 @@ def test_param_dump_of_each_node_is_a_file_it_accepts_back(graph, tmp_path):
                                                for n, v in zip(names, got)}}}
             path = tmp_path / f'{name}.yaml'
             path.write_text(yaml.safe_dump(dump), encoding='utf-8')
-            # `ros2 param load` of that file on the running node: every one of the project's
-            # own parameters is accepted (structural ones at their running value; rclpy's
-            # start_type_description_service is rclpy's, read-only by design)
-            own = [Parameter(n, value=parameter_value_to_python(v)) for n, v in zip(names, got)
+            # `ros2 param load` of that file on the running node, read as it reads it (rclpy's
+            # parameter_dict_from_yaml_file, which hands a double such as 5e-06 on as a
+            # string): every one of the project's own parameters is accepted (structural
+            # ones at their running value; rclpy's start_type_description_service is
+            # rclpy's, read-only by design)
+            loaded = parameter_dict_from_yaml_file(str(path), target_nodes=[name])
+            own = [Parameter.from_parameter_msg(msg) for n, msg in loaded.items()
                    if n in core_params.SCHEMA[name]]
+            assert any(p.type_ == Parameter.Type.STRING and core_params.SCHEMA[name][p.name].kind
+                       == 'double' for p in own) or name not in ('plant_sim', 'force_controller'), \
+                'the file no longer has a double that the loader reads as a string: the case is gone'
             results = call(executor, client.set_parameters(own)).results
             refused = [(p.name, r.reason) for p, r in zip(own, results) if not r.successful]
             assert not refused, f'{name}: {refused}'

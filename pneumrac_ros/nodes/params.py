@@ -15,6 +15,7 @@ named; a ``/**`` key that no pneumrac node declares is warned about.
 
 import difflib
 import math
+import re
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -71,11 +72,22 @@ def descriptor(param):
     return d
 
 
+# A number in exponent notation: what `ros2 param load` hands on as a string for a small
+# or large double (rclpy's parameter_dict_from_yaml_file re-reads str(value), and YAML 1.1
+# takes '5e-06' for a string; ros2/rclpy#1672, ros2/ros2cli#834), so that a dump of our
+# parameters (dead volumes 5e-06 m^3, noise levels) loads back.
+_EXPONENT_NUMBER = re.compile(r'[+-]?(?:\d+\.?\d*|\.\d+)[eE][+-]?\d+')
+
+
 def _normalized(param, parameter):
     """``parameter`` with an integer turned into a double (or an integral double into
-    an integer) when the schema says so; otherwise ``parameter`` itself."""
+    an integer) when the schema says so, or, for a double, a number in exponent notation
+    that came as a string; otherwise ``parameter`` itself."""
     kind, t = param.kind, parameter.type_
     if kind == 'double' and t == Parameter.Type.INTEGER:
+        return Parameter(parameter.name, Parameter.Type.DOUBLE, float(parameter.value))
+    if (kind == 'double' and t == Parameter.Type.STRING
+            and _EXPONENT_NUMBER.fullmatch(parameter.value.strip())):
         return Parameter(parameter.name, Parameter.Type.DOUBLE, float(parameter.value))
     if (kind == 'integer' and t == Parameter.Type.DOUBLE
             and math.isfinite(parameter.value) and float(parameter.value).is_integer()):
