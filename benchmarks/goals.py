@@ -67,47 +67,9 @@ def _pneumrac():
 
 
 def _application(context):
-    """The application node (imports here: rclpy only once the environment is set)."""
-    from rclpy.node import Node
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from std_msgs.msg import Bool, Float64, Float64MultiArray
-    from trajectory_msgs.msg import JointTrajectory
-
-    class Application(Node):
-        def __init__(self):
-            super().__init__('goals_benchmark', context=context)
-            latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            self.pub_goal = self.create_publisher(Float64, 'pneumrac/goal', 10)
-            self.pub_traj = self.create_publisher(JointTrajectory, 'pneumrac/joint_trajectory', 10)
-            self.in_position = []                        # (wall, value)
-            self.create_subscription(Bool, 'pneumrac/in_position',
-                                     lambda m: self.in_position.append((time.monotonic(), m.data)), latched)
-            self.truth = []                              # (wall, t, x)
-            self.create_subscription(Float64MultiArray, 'pneumrac/plant/truth',
-                                     lambda m: self.truth.append((time.monotonic(), m.data[0], m.data[1])),
-                                     100)
-            self.refs = []                               # (t, r)
-            self.create_subscription(Float64MultiArray, 'pneumrac/reference',
-                                     lambda m: self.refs.append((m.data[0], m.data[1])), 100)
-            self.counters = {}
-            self.create_subscription(
-                Float64MultiArray, '/reference_generator/diagnostics',
-                lambda m: self.counters.update(zip(m.layout.dim[0].label.split(','), m.data)), latched)
-
-        def x_now(self):
-            return self.truth[-1][2]
-
-        def ready(self):
-            return self.pub_goal.get_subscription_count() > 0 and bool(self.truth) and bool(self.in_position)
-
-        def goal(self, value):
-            self.pub_goal.publish(Float64(data=float(value)))
-
-        def x_between(self, w0, w1=None):
-            return np.array([x for w, _, x in self.truth if w >= w0 and (w1 is None or w <= w1)])
-
-    return Application()
+    """The application node (imported here: rclpy only once the environment is set)."""
+    from pneumrac_ros.experiments.goal_client import GoalClient
+    return GoalClient('goals_benchmark', context=context)
 
 
 def _trajectory_msg(joint, points):

@@ -22,49 +22,27 @@ import pytest
 from builtin_interfaces.msg import Duration as DurationMsg
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.experimental import EventsExecutor
-from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64, Float64MultiArray
+from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from pneumrac_ros.experiments.goal_client import GoalClient
 from test_nodes_lockstep import node_command, node_env, spin_until
 
 
-class Application(Node):
+class Application(GoalClient):
+    """The pick-and-place cell: the goal client, and what the rest of a robot reads."""
+
     def __init__(self, context):
         super().__init__('pick_and_place', context=context)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.pub_goal = self.create_publisher(Float64, 'pneumrac/goal', 10)
-        self.pub_traj = self.create_publisher(JointTrajectory, 'pneumrac/joint_trajectory', 10)
-        self.in_position = []                        # (wall, value)
-        self.create_subscription(Bool, 'pneumrac/in_position',
-                                 lambda m: self.in_position.append((time.monotonic(), m.data)), latched)
-        self.truth = []                              # (wall, t, x)
-        self.create_subscription(Float64MultiArray, 'pneumrac/plant/truth',
-                                 lambda m: self.truth.append((time.monotonic(), m.data[0], m.data[1])), 100)
-        self.refs = []                               # (t, r)
-        self.create_subscription(Float64MultiArray, 'pneumrac/reference',
-                                 lambda m: self.refs.append((m.data[0], m.data[1])), 100)
         self.joints = []
         self.create_subscription(JointState, 'joint_states', self.joints.append, 10)
         self.statuses = {}
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
-        self.counters = {}
-        self.create_subscription(Float64MultiArray, '/reference_generator/diagnostics',
-                                 lambda m: self.counters.update(zip(m.layout.dim[0].label.split(','), m.data)),
-                                 latched)
 
     def _on_diag(self, msg):
         for st in msg.status:
             self.statuses[st.name] = st
-
-    def x_now(self):
-        return self.truth[-1][2]
-
-    def ready(self):
-        return self.pub_goal.get_subscription_count() > 0 and self.truth and self.in_position
 
 
 def _settle(app, executor, goal, timeout=5.0):
@@ -100,7 +78,7 @@ def test_an_application_drives_the_axis(ros_context, tmp_path):
         spin_until(executor, lambda: app.in_position[-1][1], 10.0, 'the axis standing at start')
         for goal in (0.020, 0.0, -0.020):
             t_complete, final, overshoot = _settle(app, executor, goal)
-            # (the issue's floor is 1 s: benchmarks/goals.py measures it, 0.40-1.18 s here; the
+            # (the issue's floor is 1 s: benchmarks/goals.py measures it, 0.40-1.23 s here; the
             # test's bound holds on a slow machine and still fails a move that never completes)
             assert t_complete < 2.0, f'{goal}: in_position after {t_complete:.2f} s'
             assert abs(final - goal) < 5e-5, f'{goal}: settled at {final}'

@@ -6,6 +6,8 @@
 - :mod:`~pneumrac_ros.experiments.processes`: one scenario on the nodes as separate OS
   processes, lockstep, recorded to a bag (the ROS column; the ROS benchmarks start
   their processes with it too);
+- :mod:`~pneumrac_ros.experiments.goal_client`: an application's node, sending goals
+  and trajectories and keeping what it hears (the goals benchmark, the goals test);
 - :mod:`~pneumrac_ros.experiments.commands`: those CLI sub-commands.
 
 This is the layer above the others: it starts nodes (:mod:`pneumrac_ros.nodes`), runs
