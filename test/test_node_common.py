@@ -506,6 +506,50 @@ def test_step_pairing_serves_a_starved_step_late_and_answers_repeats():
     assert s.computed[-1] == (0.002, 0.002)
 
 
+def test_step_pairing_lockstep_holds_an_input_published_ahead_of_its_state():
+    # the reference generator's look-ahead: r(t_k+1) goes out with state_k, and may be
+    # taken before state_k itself
+    s = _Steps()
+    s.pairing.on_input((0.0,))
+    s.pairing.on_input((0.001,))        # ahead, before state_0 came
+    s.pairing.on_state((0.0,))
+    assert s.computed == [(0.0, 0.0)]
+    s.pairing.on_input((0.002,))        # ahead again, before state_1
+    s.pairing.on_state((0.001,))
+    s.pairing.on_state((0.002,))
+    assert s.computed == [(0.0, 0.0), (0.001, 0.001), (0.002, 0.002)]
+    assert s.pairing.late == 0 and list(s.pairing.inputs) == [0.002]
+    # a starved step is served late with the newest input at or before its stamp,
+    # never with one ahead of it
+    s.pairing.on_state((0.003,))
+    s.pairing.on_input((0.004,))
+    s.pairing.on_state((0.004,))        # state_3's input never came
+    assert s.computed[-2:] == [(0.003, 0.002), (0.004, 0.004)] and s.pairing.late == 1
+    # an input older than the latest but for the waiting step still serves it
+    s.pairing.on_input((0.006,))
+    s.pairing.on_state((0.005,))
+    s.pairing.on_input((0.005,))
+    assert s.computed[-1] == (0.005, 0.005)
+    assert len(s.pairing.inputs) <= pairing.StepPairing.KEPT
+
+
+def test_lockstep_stamps_foresee_the_plants_next_stamp():
+    dt = 1.0 / 1000.0
+    stamps = pairing.LockstepStamps()
+    assert stamps.next(0.0) is None     # one stamp: the period is not known yet
+    assert stamps.next(0.0) is None     # a repeat of it neither
+    assert stamps.next(1 * dt) == 2 * dt
+    for k in (2, 3, 999, 1000, 123456):
+        assert stamps.next(k * dt) == (k + 1) * dt      # bit for bit: the plant's k * dt
+    assert stamps.next(0.0015) is None  # off the grid: not foreseen
+    late = pairing.LockstepStamps()     # a run this rule does not know (first stamp not 0)
+    late.next(5.0)
+    assert late.next(5.001) is None and late.next(5.002) is None
+    late.reset()
+    late.next(0.0)
+    assert late.next(dt) == 2 * dt
+
+
 def test_step_pairing_reset_forgets_the_run_for_a_new_time_base():
     s = _Steps()
     for t in (0.0, 0.001):

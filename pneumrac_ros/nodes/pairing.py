@@ -6,6 +6,8 @@
   restarted plant, a device that resumed after an outage): then the run starts
   again on it. A single stray stamp never resets a run, and a second plant whose
   stamps interleave with the first one's never establishes its own.
+- :class:`LockstepStamps`: the stamp of a lockstep plant's next state (the reference
+  generator's look-ahead).
 - :class:`StepPairing`: pairs each state with its input, lockstep or realtime.
 - :class:`PairedController`: the input side the two controller nodes share.
 """
@@ -13,7 +15,7 @@
 import math
 import time
 
-__all__ = ['TimeBase', 'StepPairing', 'PairedController']
+__all__ = ['TimeBase', 'LockstepStamps', 'StepPairing', 'PairedController']
 
 
 class TimeBase:
@@ -72,6 +74,42 @@ class TimeBase:
         return self.last is not None and t > self.last + self.max_gap_s
 
 
+class LockstepStamps:
+    """The stamp of a lockstep plant's next state: plant_sim stamps state k with k * dt
+    (core.plant), so its second state (k = 1) is dt itself.
+
+    ``next(t)`` returns t_(k+1) for a state t = k * dt of the run, or None: before the
+    second state, for a run whose first stamp is not 0 (a time base this rule does not
+    know), or for a stamp off the grid.
+    """
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self):
+        self.first = None
+        self.dt = None
+
+    def next(self, t):
+        dt = self.dt
+        if dt is None:
+            if self.first is None:
+                self.first = t
+                return None
+            if t == self.first:
+                return None
+            if self.first != 0.0 or t <= 0.0:
+                self.dt = dt = math.nan           # not a run this rule knows: never ahead
+            else:
+                self.dt = dt = t
+        if not dt > 0.0:
+            return None
+        k = round(t / dt)
+        if k * dt != t:
+            return None
+        return (k + 1) * dt
+
+
 class StepPairing:
     """Which state sample a controller computes with which input, and when.
 
@@ -86,11 +124,14 @@ class StepPairing:
       plant re-offers a state while it waits) with the cached output.
 
     Lockstep: step k is computed as soon as both state_k and the input stamped t_k
-    are here, whichever comes second, so a lockstep run equals the offline one. If
-    state_(k+1) arrives while step k still waits for its input (an upstream node
-    late or gone), step k is served late with the latest input (counted in
-    ``late``), so the output keeps following the last input. A repeated stamp
-    changes nothing while its step waits: no step is computed twice, or early.
+    are here, whichever comes second, so a lockstep run equals the offline one. The
+    inputs are held by stamp (the newest ``KEPT`` of them), so an input published
+    ahead of its state (the reference generator's look-ahead, docs/timing.md) waits
+    for it, even when it overtakes the state before. If state_(k+1) arrives while
+    step k still waits for its input (an upstream node late or gone), step k is
+    served late with the newest input stamped at or before t_k (else the latest;
+    counted in ``late``), so the output keeps following the last input. A repeated
+    stamp changes nothing while its step waits: no step is computed twice, or early.
 
     Realtime: every state is computed at once with the latest input, so the
     state-to-output path is a single hop; only the first state waits for a first
@@ -98,12 +139,16 @@ class StepPairing:
     through; ``reset()`` forgets the run (a new time base).
     """
 
+    #: lockstep: how many inputs are held by stamp (a look-ahead puts one ahead of its state)
+    KEPT = 4
+
     def __init__(self, realtime, compute, repeat):
         self.realtime = bool(realtime)
         self._compute = compute
         self._repeat = repeat
         self.pending = None          # the latest state, not yet served
         self.latest = None           # the latest input
+        self.inputs = {}             # lockstep: stamp -> input, the newest KEPT, oldest first
         self.served_t = -math.inf    # t of the last step served
         self.late = self.repeats = 0
 
@@ -121,6 +166,7 @@ class StepPairing:
         self.served_t = -math.inf
         self.pending = None
         self.latest = None
+        self.inputs = {}
 
     def on_state(self, state):
         t = state[0]
@@ -136,20 +182,41 @@ class StepPairing:
             return
         if self.pending is not None and self.pending[0] < t and self.latest is not None:
             self.late += 1
-            self._serve(self.pending, self.latest)
+            self._serve(self.pending, self._newest_by(self.pending[0]))
         self.pending = state
-        if self.latest is not None and self.latest[0] == t:
-            self._serve(state, self.latest)
+        inp = self.inputs.get(t)
+        if inp is not None:
+            self._serve(state, inp)
 
     def on_input(self, inp):
-        self.latest = inp
-        if self.pending is not None and (self.realtime or self.pending[0] == inp[0]):
+        if self.realtime:
+            self.latest = inp
+            if self.pending is not None:
+                self._serve(self.pending, inp)
+            return
+        t = inp[0]
+        if self.latest is None or t >= self.latest[0]:
+            self.latest = inp
+        inputs = self.inputs
+        inputs[t] = inp
+        if len(inputs) > self.KEPT:
+            del inputs[min(inputs)]
+        if self.pending is not None and self.pending[0] == t:
             self._serve(self.pending, inp)
+
+    def _newest_by(self, t):
+        """The newest input stamped at or before ``t``, else the latest one."""
+        stamps = [s for s in self.inputs if s <= t]
+        return self.inputs[max(stamps)] if stamps else self.latest
 
     def _serve(self, state, inp):
         self.pending = None
         if self._compute(state, inp):
-            self.served_t = state[0]
+            t = self.served_t = state[0]
+            inputs = self.inputs
+            if inputs:                   # those of served steps are done with
+                for stamp in [s for s in inputs if s < t]:
+                    del inputs[stamp]
 
 
 class PairedController:
@@ -211,14 +278,17 @@ class PairedController:
             self.diag.mark()
             return
         latest = self.pairing.latest
-        if self.time_base.ahead(inp[0]) or (latest is not None and inp[0] < latest[0]):
+        older = latest is not None and inp[0] < latest[0]
+        if older and not self.realtime and inp[0] <= self.pairing.served_t:
+            return      # lockstep: the input of a step already served, sent again
+        if self.time_base.ahead(inp[0]) or (older and self.realtime):
             # too far ahead of the state, or older than the input already held (out of order:
             # realtime would compute the next state with it)
             self.input_ahead += 1
             self.diag.mark()
             self.warn.warning('input_stamp', f'{self.input_in.topic} stamped t = {inp[0]:.6f} s '
                               'dropped: ' + ('older than the one already held' if latest is not None
-                                             and inp[0] < latest[0] else
+                                             and older else
                                              f'ahead of the newest state (t = {self.time_base.last:.6f} s) '
                                              'by more than max_time_gap_s'))
             return

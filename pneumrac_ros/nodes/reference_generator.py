@@ -2,7 +2,12 @@
 
 On each ``pneumrac/state`` stamped t_k it publishes, stamped t_k, ``pneumrac/reference``
 (t,r) for the MRAC, or ``pneumrac/force_cmd`` (t,fd,fd_dot) for a force target (rod
-clamped, no MRAC). It times the scenario from the first state it sees and approaches
+clamped, no MRAC). In lockstep timing it looks one sample ahead: a lockstep plant
+stamps its states k * dt, so on state_k the generator also publishes the reference of
+t_(k+1), and the controller has it when state_(k+1) comes: the reference is off the
+loop's critical path (a step is three hops, plant -> MRAC -> force controller ->
+plant, not four). A state whose stamp the look-ahead did not foresee is answered as it
+comes (docs/timing.md). It times the scenario from the first state it sees and approaches
 the scenario's first level from the measured position (take-over, docs/timing.md);
 ``duration`` ends the experiment. A reference beyond ``travel_min .. travel_max`` is
 refused as a setting. ``waveform: goal`` follows position goals (``pneumrac/goal``,
@@ -28,7 +33,7 @@ from ..core.goals import GoalError, MotionComplete
 from ..core.reference import Reference, load_csv
 from . import io, runtime
 from .diagnostics import ERROR, WARN, Diagnostics, SourceWatch
-from .pairing import TimeBase
+from .pairing import LockstepStamps, TimeBase
 from .params import PendingChanges, declare_from_schema
 
 NODE = 'reference_generator'
@@ -76,6 +81,11 @@ class ReferenceGeneratorNode(Node):
         self.pub_in_position = self.create_publisher(Bool, 'pneumrac/in_position', io.LATCHED_QOS)
         self.pending_goal = None     # ('goal', m) or ('trajectory', points), for the next state
         self.in_position = None
+        self.lookahead = p['mode'] == 'lockstep'
+        self.stamps = LockstepStamps()
+        self.ahead = None            # (t, r, r_dot, values) published ahead of its state
+        self.current = None          # (t, values) of the latest state answered
+        self.published_ahead = 0
         self.motion = MotionComplete()
         self._r_prev = None
         self.goals = self.rejected_goals = 0
@@ -107,11 +117,53 @@ class ReferenceGeneratorNode(Node):
                 self.warn.warning('new_base', f'new time base from t = {t:.6f} s: the scenario starts again')
                 self.finished = False
             self.ref.start(t, x)
+            self.stamps.reset()
+            self.ahead = self.current = None
             if self.ref.approach is not None:
                 move = self.ref.approach
                 self.get_logger().info(
                     f'taking the axis over at {x * 1e3:.2f} mm: a {move.duration:.2f} s move to the '
                     f"scenario's first level, {move.end * 1e3:.2f} mm, then the scenario")
+        current = self.current
+        if verdict == 'repeat' and current is not None and current[0] == t:
+            # the plant offers state_k again while it waits: the same answer, and ahead of
+            # it the look-ahead's (a controller restarted meanwhile needs both)
+            self.pub.publish(current[1])
+            if self.ahead is not None:
+                self.pub.publish(self.ahead[3])
+            return
+        ahead, self.ahead = self.ahead, None
+        if ahead is not None and ahead[0] == t:
+            r, r_dot, out = ahead[1], ahead[2], ahead[3]   # published with the previous state
+            self.published_ahead += 1
+        else:
+            published = self._publish(t)
+            if published is None:
+                return
+            r, r_dot, out = published
+        self.current = (t, out)
+        self.steps += 1
+        self.last_t = t
+        if not self.force_target:
+            self._motion_complete(t, x, r, r_dot)
+        duration = self.params['duration']
+        if not self.finished and duration > 0.0 and self.ref.elapsed(t) >= duration - 1e-9:
+            self.finished = True
+            self.diag.mark()
+            ahead_note = (f' ({self.published_ahead} of {self.steps} references published a '
+                          'sample ahead)' if self.lookahead else '')
+            self.get_logger().info(f'experiment duration {duration:g} s reached{ahead_note}')
+        if self.lookahead:
+            t_next = self.stamps.next(t)
+            # the plant steps on while its t is below duration - dt/2 (plant_sim)
+            if t_next is not None and (duration <= 0.0 or t < duration - 0.5 * (t_next - t)):
+                published = self._publish(t_next)
+                if published is not None:
+                    self.ahead = (t_next, *published)
+
+    def _publish(self, t):
+        """Publish the reference of sample time ``t``: (r, r', the values published), or
+        None when not finite."""
         if self.pending_goal is not None:
             self._take_goal(t)
         r, r_dot = self.ref(t)
@@ -120,17 +172,9 @@ class ReferenceGeneratorNode(Node):
             self.nonfinite += 1
             self.diag.mark()
             self.warn.warning('nonfinite', f'reference at t = {t:.6f} s is not finite: not published')
-            return
-        self.steps += 1
-        self.last_t = t
+            return None
         self.pub.publish(out)
-        if not self.force_target:
-            self._motion_complete(t, x, r, r_dot)
-        duration = self.params['duration']
-        if not self.finished and duration > 0.0 and self.ref.elapsed(t) >= duration - 1e-9:
-            self.finished = True
-            self.diag.mark()
-            self.get_logger().info(f'experiment duration {duration:g} s reached')
+        return r, r_dot, out
 
     # ------------------------------------------------------------------ goals
     def _refuse_goal(self, why):
