@@ -77,6 +77,7 @@ class PlantSim(Node):
         self.valve_topic = self.resolve_topic_name(c.relative(c.VALVE_CMD))
         io.subscribe(self, c.VALVE_CMD, self._on_valve, io.input_qos(not self.lockstep, command=True))
         self._step_soon = io.CallSoon(self, self._step_due)
+        self._bus = io.LocalBus.of(self.context)
 
         self.voltage = NULL_VOLTAGE       # valve null until the first command
         self.valve_t = -math.inf          # stamp of the last accepted command
@@ -220,7 +221,14 @@ class PlantSim(Node):
             self._accept(t, voltage)
             self._handshake = False
             self._due = True
-            self._step_soon.trigger()        # not in this call: it may be deep in a call chain
+            if self._bus.depth:
+                # deep in a chain of in-process deliveries (a composed loop: this state's
+                # publish led here): step from the executor, or the chain would recurse
+                self._step_soon.trigger()
+            else:
+                # from the middleware: step now (a timer's round trip through the executor
+                # costs a lockstep step across processes some 10 %)
+                self._step_due()
         elif t >= self.valve_t:
             self._accept(t, voltage)
             if t == self.plant.t and self.running and not self._ready:
