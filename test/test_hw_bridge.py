@@ -792,7 +792,11 @@ def test_emulator_stop_stops_the_state_and_commands_the_safe_state(hil):
     last_state = probe.last_wall(c.STATE)
     commands = [(t, f) for t, f in frames if isinstance(f, CommandFrame)]
     first_safe = next((t for t, f in commands if f.safe), None)
-    diag = probe.first_diag_after(t0, lambda d: d[1] == DiagnosticStatus.ERROR)
+    # (the first ERROR after t0 that names the sensor timeout: a fault latched at about t0
+    # for another reason, such as the second source a killed controller's ghost makes
+    # with the probe until its lease ends, may be reported just before it)
+    diag = probe.first_diag_after(t0, lambda d: d[1] == DiagnosticStatus.ERROR
+                                  and 'sensor_timeout' in d[2])
     print(f'\nemulator killed: last state {last_state - t0:+.3f} s, port taken after {bound - t0:.3f} s, '
           f'first SAFE command {None if first_safe is None else round(first_safe - t0, 3)} s, '
           f'fault reported after {None if diag is None else round(diag[0] - t0, 3)} s (limit {limit:g} s)')

@@ -20,7 +20,7 @@ import pytest
 
 from pneumrac_ros import contract as c
 from pneumrac_ros.bags import BagWriter, SplitBag
-from pneumrac_ros.bags.cdr import float64_multi_array_prefix
+from pneumrac_ros.cdr import float64_multi_array_prefix
 from pneumrac_ros.bags.split import flushable
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

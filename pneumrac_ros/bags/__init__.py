@@ -25,7 +25,7 @@ Where things are (everything below is importable from ``pneumrac_ros.bags``):
 writer was killed. No rclpy import here: bags are written and read offline.
 """
 
-from .cdr import float64_multi_array_prefix
+from ..cdr import float64_multi_array_prefix
 from .errors import BagError, one_line
 from .format import (DEFAULT_QOS, FLOAT64_MULTI_ARRAY, PARAMETER_EVENT, PARAMETER_EVENTS_QOS,
                      STORAGES, SUFFIXES, VERSIONS, qos_profile, typestore)

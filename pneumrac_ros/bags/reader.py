@@ -22,7 +22,7 @@ from rosbags.rosbag2 import Reader, ReaderError
 from rosbags.serde import SerdeError
 
 from .. import contract
-from .cdr import decode_float64_multi_array
+from ..cdr import decode_float64_multi_array
 from .errors import BagError, one_line
 from .format import FLOAT64_MULTI_ARRAY, SUFFIXES, typestore
 

@@ -17,7 +17,7 @@ from rosbags.serde import SerdeError
 
 from .. import contract
 from . import mcap_bulk
-from .cdr import float64_multi_array_prefix
+from ..cdr import float64_multi_array_prefix
 from .errors import BagError, one_line
 from .format import (DEFAULT_QOS, DEFINITIONS, FLOAT64_MULTI_ARRAY, PARAMETER_EVENTS_QOS, STORAGES,
                      VERSIONS, typestore)

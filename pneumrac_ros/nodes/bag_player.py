@@ -33,7 +33,7 @@ from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 
-from .. import bags
+from .. import bags, cdr
 from .. import contract as c
 from ..bags import BagError
 from ..core.errors import ParameterError
@@ -86,7 +86,7 @@ class SampleTime:
         # the header (4), dimension count (4), label length (4), label and its NUL, padding
         # to 4; then size, stride, data_offset and the data length, padding to 8, the data
         end_label = 12 + len(label) + 1
-        self.dim_tail = 4 + bags.cdr.align(end_label - 4, 4)
+        self.dim_tail = 4 + cdr.align(end_label - 4, 4)
         self.data = len(bags.float64_multi_array_prefix(c.label(topic), 1))
         self.store = bags.typestore()
 

@@ -12,7 +12,11 @@
   implausible input (``core.plausibility``), counts each reason, warns at most
   once a second with the count.
 - :class:`Publisher` and :func:`subscribe`: a contract topic's publisher and
-  subscription, with the in-process fast path of a composed loop
+  subscription. Through the middleware they carry the message's CDR bytes
+  (``pneumrac_ros.cdr``: a constant prefix per topic, then the values), published
+  and taken raw: building and parsing message objects was a quarter of a loop
+  node's own time per step across processes. With the in-process fast path of a
+  composed loop
   (:class:`LocalBus`): once :func:`compose` has sealed a process's nodes, a
   message published by one of them reaches the subscriptions of the others at
   once, in the publishing call, without serialisation or the middleware, and
@@ -26,14 +30,16 @@
 
 import copy
 import math
+import struct
 import time
 
 from rclpy.clock import Clock, ClockType
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from .. import contract
+from .. import cdr, contract
 
 __all__ = ['STATE_QOS', 'COMMAND_QOS', 'LATCHED_QOS', 'LOCKSTEP_INPUT_QOS', 'REALTIME_INPUT_QOS',
            'HISTORY_DEPTH', 'input_qos', 'make_msg', 'InputCheck', 'Publisher', 'subscribe', 'LocalBus',
@@ -169,6 +175,11 @@ class InputCheck:
         self.fields = contract.FIELDS[topic]
         self.label = contract.label(topic)
         self.size = len(self.fields)
+        # raw CDR bytes (a middleware subscription of io.subscribe): those of a contract
+        # publisher are this prefix and the values; anything else is deserialised
+        self._prefix = cdr.float64_multi_array_prefix(self.label, self.size)
+        self._raw_size = len(self._prefix) + 8 * self.size
+        self._unpack = struct.Struct(f'<{self.size}d').unpack_from
         self.limits = tuple(limits) if limits is not None else None
         self.accepted = 0
         self.drops = dict.fromkeys(self.REASONS, 0)
@@ -180,6 +191,15 @@ class InputCheck:
         return sum(self.drops.values())
 
     def __call__(self, msg):
+        if isinstance(msg, bytes):
+            prefix = self._prefix
+            if len(msg) == self._raw_size and msg.startswith(prefix):
+                values = self._unpack(msg, len(prefix))
+                return self._checked(values)
+            try:
+                msg = deserialize_message(msg, Float64MultiArray)
+            except Exception as exc:     # noqa: BLE001 - whatever the bytes, a drop, never a crash
+                return self._drop('size', f'{len(msg)} bytes that are no Float64MultiArray ({exc})')
         dims = msg.layout.dim
         if not dims or dims[0].label != self.label:
             got = dims[0].label if dims else '(no layout)'
@@ -187,7 +207,9 @@ class InputCheck:
         data = msg.data
         if len(data) != self.size:
             return self._drop('size', f'{len(data)} elements, expected {self.size}')
-        values = tuple(data)
+        return self._checked(tuple(data))
+
+    def _checked(self, values):
         if not all(map(math.isfinite, values)):
             bad = [f for f, v in zip(self.fields, values) if not math.isfinite(v)]
             return self._drop('non_finite', f"non-finite {', '.join(bad)}")
@@ -291,6 +313,9 @@ class Publisher:
         name = contract.relative(topic)
         self.pub = node.create_publisher(Float64MultiArray, name, qos)
         self.msg = make_msg(topic)
+        size = len(contract.FIELDS[topic])
+        self._prefix = cdr.float64_multi_array_prefix(contract.label(topic), size)
+        self._pack = struct.Struct(f'<{size}d').pack
         self.local = ()
         self.topic = node.resolve_topic_name(name)
         self.bus = LocalBus.of(node.context)
@@ -304,11 +329,10 @@ class Publisher:
         ends, so a sample reaches the valve command before anything goes to the middleware.
         """
         bus = self.bus
-        msg = self.msg
-        if bus.depth and any(m is msg for _, m in bus.held):
-            msg = self.msg = copy.deepcopy(msg)      # the held one must keep its values
-        msg.data = values
+        raw = self._prefix + self._pack(*values)
         if local and self.local:
+            msg = self.msg
+            msg.data = values
             bus.depth += 1
             try:
                 for deliver in self.local:
@@ -316,13 +340,13 @@ class Publisher:
             finally:
                 bus.depth -= 1
         if bus.depth:
-            bus.held.append((self.pub, msg))
+            bus.held.append((self.pub, raw))
             return
         if bus.held:
             held, bus.held = bus.held, []
-            for pub, m in held:
-                pub.publish(m)
-        self.pub.publish(msg)
+            for pub, r in held:
+                pub.publish(r)
+        self.pub.publish(raw)
 
     def subscriber_count(self):
         """Matched middleware subscriptions plus the in-process ones of the fast path."""
@@ -333,7 +357,8 @@ def subscribe(node, topic, callback, qos):
     """Subscribe ``callback`` to contract ``topic`` (relative name), through the middleware
     and, in a composed process, the fast path (:class:`LocalBus`)."""
     name = contract.relative(topic)
-    sub = node.create_subscription(Float64MultiArray, name, callback, qos)
+    # raw: the callback gets the CDR bytes, which its io.InputCheck reads (the module docstring)
+    sub = node.create_subscription(Float64MultiArray, name, callback, qos, raw=True)
     LocalBus.of(node.context).add_subscription(node.resolve_topic_name(name), node, callback, sub)
     return sub
 

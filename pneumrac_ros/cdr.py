@@ -6,9 +6,13 @@ Every topic of the contract is a ``std_msgs/msg/Float64MultiArray`` whose
 topic followed by the little-endian float64 values: building them here is about
 twice as fast as building a message object and calling
 ``Typestore.serialize_cdr``, and ``test/test_bags.py`` proves the bytes equal the
-ones rosbags produces. The writer prepends :func:`float64_multi_array_prefix`;
-the reader takes the common case apart with :func:`decode_float64_multi_array`
-and leaves anything else to the typestore's general decoder.
+ones rosbags produces. The bag writer and the nodes' publishers
+(``nodes.io.Publisher``, which publishes these bytes raw) prepend
+:func:`float64_multi_array_prefix`; the bag reader takes the common case apart
+with :func:`decode_float64_multi_array` and leaves anything else to the
+typestore's general decoder; the nodes' input checks (``nodes.io.InputCheck``)
+read the values behind a prefix they know and deserialise anything else. Light
+on purpose (struct and numpy): every node imports it.
 """
 
 import struct
