@@ -7,6 +7,7 @@ import array
 import math
 import os
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
@@ -424,6 +425,45 @@ def test_input_check_drops_and_counts():
     assert 'non-finite x' in log.warnings[-1] and '5 more like it' in log.warnings[-1]
 
 
+def test_input_check_reads_raw_cdr_as_the_message():
+    """A middleware subscription of io.subscribe hands the check the CDR bytes: those of a
+    contract publisher are read behind their prefix, anything else is deserialised, and
+    every drop rule holds either way."""
+    from rclpy.serialization import serialize_message
+    from pneumrac_ros import cdr
+    check = io.InputCheck(contract.STATE, _Logger())
+    lab = contract.label(contract.STATE)
+    good = [0.001, 0.01, 0.0, 0.0, 4e5, 3e5]
+    ours = cdr.float64_multi_array_prefix(lab, 6) + struct.pack('<6d', *good)
+    assert check(ours) == tuple(good)
+    # rclpy's own serialisation (padding bytes unspecified): the same values
+    assert check(serialize_message(_msg(lab, good))) == tuple(good)
+    # the drop rules on bytes
+    assert check(serialize_message(_msg('t,x', good))) is None
+    assert check(serialize_message(_msg(lab, good[:5]))) is None
+    assert check(cdr.float64_multi_array_prefix(lab, 6) + struct.pack('<6d', *good[:5], math.nan)) is None
+    assert check(b'\x00\x01\x00\x00garbage') is None
+    assert check(b'') is None
+    assert check.drops == {'label': 1, 'size': 3, 'non_finite': 1, 'implausible': 0}
+    assert check.accepted == 2
+
+
+def test_contract_cdr_bytes_deserialise_to_the_message():
+    """What io.Publisher publishes raw (the topic's prefix, the packed values) is the
+    contract message to any reader."""
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray
+    from pneumrac_ros import cdr
+    for topic in contract.TOPICS:
+        n = len(contract.FIELDS[topic])
+        values = [0.5 + i for i in range(n)]
+        raw = cdr.float64_multi_array_prefix(contract.label(topic), n) + struct.pack(f'<{n}d', *values)
+        msg = deserialize_message(raw, Float64MultiArray)
+        assert msg.layout.dim[0].label == contract.label(topic) and msg.layout.dim[0].size == n
+        assert list(msg.data) == values
+        assert io.InputCheck(topic)(raw) == tuple(values)
+
+
 def test_input_check_drops_what_the_axis_cannot_give():
     from pneumrac_ros.core import plausibility
     check = io.InputCheck(contract.STATE, _Logger(), limits=plausibility.state(0.1, 652200.0))
@@ -454,6 +494,11 @@ def test_qos_profiles():
     assert io.COMMAND_QOS.reliability == ReliabilityPolicy.RELIABLE
     assert io.LATCHED_QOS.durability == DurabilityPolicy.TRANSIENT_LOCAL
     assert io.LATCHED_QOS.depth == 1
+    # the loop's inputs: best-effort in either mode (lockstep re-offers what is lost)
+    assert io.input_qos(False).reliability == ReliabilityPolicy.BEST_EFFORT
+    assert io.input_qos(False).depth == 10
+    assert io.input_qos(True).reliability == ReliabilityPolicy.BEST_EFFORT
+    assert io.input_qos(True).depth == 1
 
 
 def test_user_args_removes_ros_args():
