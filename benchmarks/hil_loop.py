@@ -122,7 +122,7 @@ def one_run(args, env, folder, k):
     faults = sorted(set(re.findall(r'FAULT (\w+)', loop_log)))
     m = re.search(r'loop latency \(sample sent -> its command received\) p50 ([0-9.]+) ms, p99 ([0-9.]+) ms',
                   emu_log)
-    p50, p99 = (float(m.group(1)), float(m.group(2))) if m else (float('nan'), float('nan'))
+    p50, p99 = (float(m.group(1)), float(m.group(2))) if m else (None, None)   # no paired commands
     try:
         data = bags.first_row_per_t(bags.read_bag(bag).arrays)
         metrics = compute_metrics(data)
@@ -165,10 +165,12 @@ def main(argv=None):
         results.append(r)
         sse = f"{r['sse']:.4f} mm" if r['sse'] is not None else 'no steps'
         freeze = f", frozen -> device safe in {r['freeze_s'] * 1e3:.0f} ms" if r['freeze_s'] is not None else ''
+        latency = (f"p50 {r['p50']:.2f} ms, p99 {r['p99']:.2f} ms" if r['p99'] is not None
+                   else 'none (the emulator saw no command answer a sample)')
         print(f"  run {k + 1}: steady-state error (worst step) {sse}; faults: "
-              f"{', '.join(r['faults']) or 'none'}; emulator loop latency p50 {r['p50']:.2f} ms, "
-              f"p99 {r['p99']:.2f} ms{freeze}", flush=True)
-    p99 = sorted(r['p99'] for r in results)
+              f"{', '.join(r['faults']) or 'none'}; emulator loop latency {latency}{freeze}", flush=True)
+    p99 = sorted(r['p99'] for r in results if r['p99'] is not None)
+    p99_text = f'{p99[0]:.2f}-{p99[-1]:.2f} ms' if p99 else 'none (no paired commands)'
     if args.freeze:
         # the freeze is meant to fault the bridge (command_timeout): the figure is the time
         # from SIGSTOP to the device's safe state, against 2 x command_timeout_s
@@ -183,7 +185,7 @@ def main(argv=None):
         ok = [r for r in results if r['sse'] is not None and r['sse'] < (0.1 if faults else 0.05)
               and not r['faults']]
         print(f'{len(ok)} of {len(results)} runs below {0.1 if faults else 0.05} mm without a fault; '
-              f'emulator p99 {p99[0]:.2f}-{p99[-1]:.2f} ms')
+              f'emulator p99 {p99_text}')
     if not args.keep:
         shutil.rmtree(folder, ignore_errors=True)
     return 0

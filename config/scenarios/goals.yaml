@@ -18,7 +18,21 @@
 # The friction estimates start from what step_60mm converges to (about 4 N each way), as
 # on a machine that has run before (the payload scenarios do the same): a cold start
 # learns them during the first moves.
+#
+# Point-to-point motion is judged by how soon a move is complete (pneumrac/in_position),
+# and a piston that stops a few hundredths of a millimetre short waits for the at-rest
+# friction terms to break it away. Two of the MRAC's at-rest rules are set for that here:
+# the friction direction at rest is taken from e with a smooth sign 0.2 mm wide (the
+# default 0.5 mm gives a piston standing 0.07 mm off 14 % of the Coulomb estimate), and
+# the at-rest integral runs 1.5x faster. Measured offline, 20 mm moves (README, "Driving
+# the axis from an application"): in_position at worst 0.86 s instead of 1.23 s; on the
+# README's 50 tolerance plants (benchmarks/robustness.py with this section) step holds
+# < 0.05 mm on 27 of 50 instead of 14. They are not the defaults because two figures of
+# the step scenarios get worse with them: the matched plant's payload hold (0.028 mm
+# instead of 0.016) and the bench plant's step hold (0.24 mm instead of 0.052).
 /**/mrac_controller:
   ros__parameters:
     fcpos_hat0: 4.0
     fcneg_hat0: 4.0
+    rest_error: 0.0002
+    rest_integral_gain: 150000.0
