@@ -148,12 +148,16 @@ def run_four_processes(tmp_path, order):
     (received arrays up to RUN_S, topics complete by construction, exits, wall s).
 
     A new participant can take a second or more to be discovered on a busy 2-core
-    machine, and the plant cannot wait for a passive observer it does not know of.
-    So after starting each node but the last, the test waits until its collector
-    hears that node's topics; the loop cannot start before the last node is up (the
-    plant steps only once the valve command for state_0 has come back through the
-    whole loop), so those topics are received from t = 0. The last node's topics may
-    miss their first samples (that is the observer's start-up, not the loop's).
+    machine. So after starting each node but the last, the test waits until its
+    collector hears that node's topics; the loop cannot start before the last node is
+    up (the plant steps only once the valve command for state_0 has come back through
+    the whole loop), so those topics are received from t = 0. The plant counts the
+    collector among its state subscribers (``state_subscribers`` 4, as the README says
+    for an observer that must not miss t = 0), so its state is complete too when it
+    starts last; the last node's other topics may miss their first samples (that is
+    the observer's start-up, not the loop's: the collector hears a new participant a
+    second or more late on a busy machine, and a lockstep run of 2000 steps/s is a
+    third through RUN_S by then).
     """
     import rclpy
     from rclpy.context import Context
@@ -161,7 +165,9 @@ def run_four_processes(tmp_path, order):
 
     from pneumrac_ros.nodes.bringup import Collector
 
-    files = scenario_files()
+    observed = tmp_path / 'observed.yaml'
+    observed.write_text('/**/plant_sim:\n  ros__parameters:\n    state_subscribers: 4\n')
+    files = scenario_files() + [observed]
     context = Context()
     rclpy.init(context=context, domain_id=int(os.environ['ROS_DOMAIN_ID']))
     collector = Collector(COLLECT, context=context)
@@ -187,7 +193,7 @@ def run_four_processes(tmp_path, order):
         executor.shutdown()
         collector.destroy_node()
         context.try_shutdown()
-    complete = [t for n in order[:-1] for t in OUTPUTS[n]]
+    complete = sorted({c.STATE, *(t for n in order[:-1] for t in OUTPUTS[n])})
     return upto(collector.arrays(), RUN_S), complete, exits, wall
 
 
