@@ -72,9 +72,10 @@ REALTIME_INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 #: every lockstep_timeout_s / 5) and each controller answers a repeat from its cache, so a
 #: lost message costs a retry, not a step or determinism. A reliable reader would cost each
 #: message a timer in the writer (Fast DDS arms one per reliable reader and sample, and
-#: wakes its event thread to do so): measured, lockstep across four processes ran ~20 %
-#: slower with reliable inputs (benchmarks/ros_loop.py). A recorder subscribes reliably
-#: and still gets everything.
+#: wakes its event thread to do so): lockstep across four processes made 1915-2103 steps/s
+#: with reliable inputs against 2234-2386 best-effort (benchmarks/ros_loop.py --only
+#: lockstep4, three runs each, the other cuts in place). A recorder subscribes reliably and
+#: still gets everything.
 LOCKSTEP_INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                                 reliability=ReliabilityPolicy.BEST_EFFORT,
                                 durability=DurabilityPolicy.VOLATILE)

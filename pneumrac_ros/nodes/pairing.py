@@ -148,7 +148,7 @@ class StepPairing:
         self._repeat = repeat
         self.pending = None          # the latest state, not yet served
         self.latest = None           # the latest input
-        self.inputs = {}             # lockstep: stamp -> input, the newest KEPT, oldest first
+        self.inputs = {}             # lockstep: stamp -> input, the newest KEPT stamps
         self.served_t = -math.inf    # t of the last step served
         self.late = self.repeats = 0
 
