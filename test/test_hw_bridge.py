@@ -629,6 +629,78 @@ def test_supervisor_waits_runs_and_latches_faults():
     assert sup.state(0.008) == 'running'
 
 
+def test_link_puts_the_valve_at_null_when_the_commands_stop():
+    """HostLink over real UDP sockets, the test as the device, on a stepped clock: running,
+    no command for command_hold_s -> one plain null command (not SAFE), counted; the next
+    command passes again; after command_timeout_s the fault and SAFE follow as before."""
+    from pneumrac_ros.hw.link import HostLink
+    bridge_port, device_port = free_udp_ports(2)
+    p = P.defaults('hardware_bridge')
+    p.update(bind_port=bridge_port, device_port=device_port)
+    device = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    device.bind(('127.0.0.1', device_port))
+    device.settimeout(1.0)
+    now = [100.0]
+    link = HostLink(p, publish=lambda values: None, log=lambda severity, text: None,
+                    clock=lambda: now[0])
+    try:
+        def frame(k):
+            device.sendto(pack(SensorFrame(7, k, 1000 * k, 5.0, 3.0, 3.0)), link.bind)
+            time.sleep(0.02)
+            link._drain(now[0])
+
+        def commands():
+            got = []
+            device.settimeout(0.05)
+            try:
+                while True:
+                    f = unpack(device.recvfrom(1024)[0])
+                    if isinstance(f, CommandFrame):
+                        got.append(f)
+            except socket.timeout:
+                pass
+            return got
+
+        frame(0)
+        link.command(now[0], link.t_last, 6.0)
+        link._tick(now[0])
+        assert link.sup.state(now[0]) == 'running'
+        assert [f.valve_v for f in commands() if not f.safe] == [6.0]
+        # commands stop; frames go on: within command_hold_s nothing, then one null
+        for k, dt in ((1, 0.010), (2, 0.019)):
+            now[0] = 100.0 + dt
+            frame(k)
+            link._tick(now[0])
+        assert commands() == [] and link.holds == 0
+        for k, dt in ((3, 0.021), (4, 0.030)):
+            now[0] = 100.0 + dt
+            frame(k)
+            link._tick(now[0])
+        held = commands()
+        assert [(f.valve_v, f.safe) for f in held] == [(p['valve_null_voltage'], False)]
+        assert link.holds == 1 and link.snapshot(now[0])['counters']['command_holds'] == 1
+        assert link.sup.state(now[0]) == 'running'          # not a fault
+        # the next command passes as it is
+        link.command(now[0], link.t_last, 4.5)
+        assert [f.valve_v for f in commands()] == [4.5]
+        # a stall past command_timeout_s: the hold first, then the fault and SAFE
+        now[0] += 0.025
+        frame(5)
+        link._tick(now[0])
+        assert [(f.valve_v, f.safe) for f in commands()] == [(p['valve_null_voltage'], False)]
+        now[0] += p['command_timeout_s']
+        frame(6)
+        link._tick(now[0])
+        assert link.sup.state(now[0]) == 'fault' and 'command_timeout' in link.sup.faults
+        assert all(f.safe for f in commands())
+        # command_hold_s 0: the device keeps the last command (the old behaviour)
+        with pytest.raises(Exception, match='command_hold_s'):
+            P.validate('hardware_bridge', dict(p, command_hold_s=0.5))
+    finally:
+        link.close()
+        device.close()
+
+
 def test_supervisor_watchdogs_pressure_and_sensor_range():
     sup, p = _sup()
     sup.sample(0.0, 0.0, 4e5, 4e5, (5.0, 3.0, 3.0))
