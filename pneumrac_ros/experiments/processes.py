@@ -155,8 +155,11 @@ def run_scenario_to_bag(scenario, bag_dir, duration=None, params_file=None, time
         for p in procs:
             p.log.close()
         arrays = collector.arrays()
-        executor.shutdown()
+        # the node before the executor: destroy_node() wakes the executor it still names
+        # (the shutdown order of nodes/runtime.py, and why)
+        executor.remove_node(collector)
         collector.destroy_node()
+        executor.shutdown()
         context.try_shutdown()
     if c.STATE not in arrays:
         raise RosRunError(f'{scenario}: nothing received on {c.STATE} (logs in {log_dir})')

@@ -181,14 +181,18 @@ def run(node_factory, args=None, executor='events'):
                 status = 1
             finally:
                 # Run in reverse of registration, each even if an earlier one raised:
-                # the nodes' on_shutdown() hooks in order, the executor, the nodes, rclpy.
+                # the nodes' on_shutdown() hooks in order, the executor lets go of the
+                # nodes, the nodes, the executor, rclpy. The nodes go while the executor
+                # is still alive: destroy_node() wakes the executor the node still names
+                # (remove_node does not clear it), and twice a node process aborted in
+                # destroy_node ("Fatal Python error: Aborted") when it ran after the
+                # executor's shutdown (a race: a plain shutdown-then-destroy does not
+                # reproduce it).
                 with contextlib.ExitStack() as cleanup:
                     cleanup.callback(rclpy.try_shutdown)
+                    cleanup.callback(ex.shutdown)
                     for node in nodes:
                         cleanup.callback(node.destroy_node)
-                    cleanup.callback(ex.shutdown)
-                    # the executor lets go of each node's entities before they are
-                    # destroyed (seen once: an abort in destroy_node after shutdown)
                     for node in nodes:
                         cleanup.callback(ex.remove_node, node)
                     for node in reversed(nodes):
