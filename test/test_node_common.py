@@ -494,8 +494,8 @@ def test_qos_profiles():
     assert io.COMMAND_QOS.reliability == ReliabilityPolicy.RELIABLE
     assert io.LATCHED_QOS.durability == DurabilityPolicy.TRANSIENT_LOCAL
     assert io.LATCHED_QOS.depth == 1
-    # the loop's inputs: best-effort in either mode (lockstep re-offers what is lost)
-    assert io.input_qos(False).reliability == ReliabilityPolicy.BEST_EFFORT
+    # the loop's inputs: reliable in lockstep (every step arrives), newest-only in realtime
+    assert io.input_qos(False).reliability == ReliabilityPolicy.RELIABLE
     assert io.input_qos(False).depth == 10
     assert io.input_qos(True).reliability == ReliabilityPolicy.BEST_EFFORT
     assert io.input_qos(True).depth == 1

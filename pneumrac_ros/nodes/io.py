@@ -1,12 +1,12 @@
 """The loop's topics inside a node: QoS, messages, input checks, publishers, the fast path.
 
-- QoS by meaning and timing mode (:func:`input_qos`): the loop's inputs are
-  best-effort: in lockstep with a small queue (the plant re-offers a state whose
-  step did not come back, so a lost message costs a retry, never a step; a reliable
-  reader would cost every message an acknowledgement timer in the writer), in
-  realtime keep-last 1, so a node that falls behind acts on the newest sample and a
-  lost one is not repaired behind the next (no head-of-line wait). Publishers are
-  reliable with a deep history for passive subscribers (a recorder).
+- QoS by meaning and timing mode (:func:`input_qos`): lockstep inputs are
+  reliable with a small queue (each step must arrive: the plant re-offers a state
+  whose step does not come back, but a bag player replaying into controllers does
+  not); realtime inputs are best-effort, keep-last 1, so a node that falls behind
+  acts on the newest sample and a lost one is not repaired behind the next (no
+  head-of-line wait). Publishers are reliable with a deep history for passive
+  subscribers (a recorder).
 - :func:`make_msg`: the reusable, self-describing ``Float64MultiArray`` of a topic.
 - :class:`InputCheck`: refuses malformed (label, size), non-finite and physically
   implausible input (``core.plausibility``), counts each reason, warns at most
@@ -41,21 +41,25 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .. import cdr, contract
 
-__all__ = ['STATE_QOS', 'COMMAND_QOS', 'LATCHED_QOS', 'LOCKSTEP_INPUT_QOS', 'REALTIME_INPUT_QOS',
-           'HISTORY_DEPTH', 'input_qos', 'make_msg', 'InputCheck', 'Publisher', 'subscribe', 'LocalBus',
+__all__ = ['STATE_QOS', 'COMMAND_QOS', 'LATCHED_QOS', 'REALTIME_INPUT_QOS', 'HISTORY_DEPTH',
+           'input_qos', 'make_msg', 'InputCheck', 'Publisher', 'subscribe', 'LocalBus',
            'compose', 'CallSoon', 'JointStates', 'Throttled', 'steady_clock', 'watchdog_period']
 
 # ----------------------------------------------------------------------------- QoS
 
-#: The loop's publishers of measured streams (state, reference, controller states):
-#: reliable, so a reliable subscriber (a recorder) never loses a sample; the history
-#: depth is raised to HISTORY_DEPTH by io.Publisher.
+#: Measured streams (state, reference, controller states): reliable, so a lockstep run
+#: never loses the sample of a step and a recorder gets every sample; depth 10 absorbs a
+#: short scheduling gap (io.Publisher raises a publisher's history to HISTORY_DEPTH).
+#: Reliable readers cost something: Fast DDS arms a timer per reliable reader and sample
+#: and wakes its event thread for it; best-effort lockstep inputs made lockstep across
+#: four processes 2234-2386 steps/s against 1915-2103 (benchmarks/ros_loop.py --only
+#: lockstep4, three runs each), but a bag player's lockstep replay then lost a step
+#: (test_player): a player does not re-offer, so the inputs stay reliable.
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 
-#: Commands (force, valve): reliable for a reliable subscriber; other commands (goals) are
-#: subscribed with it.
+#: Commands (force, valve), lockstep: reliable, as a lost command is a lost control step.
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
@@ -64,19 +68,6 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 #: one (a controller that fell behind skips to now instead of working off a backlog; a
 #: reliable reader would hold the later samples until a lost one is resent).
 REALTIME_INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                                reliability=ReliabilityPolicy.BEST_EFFORT,
-                                durability=DurabilityPolicy.VOLATILE)
-
-#: The loop's inputs in lockstep timing: best-effort, a few deep. Every step still happens
-#: exactly once: a state whose valve command does not come back is re-offered (plant_sim,
-#: every lockstep_timeout_s / 5) and each controller answers a repeat from its cache, so a
-#: lost message costs a retry, not a step or determinism. A reliable reader would cost each
-#: message a timer in the writer (Fast DDS arms one per reliable reader and sample, and
-#: wakes its event thread to do so): lockstep across four processes made 1915-2103 steps/s
-#: with reliable inputs against 2234-2386 best-effort (benchmarks/ros_loop.py --only
-#: lockstep4, three runs each, the other cuts in place). A recorder subscribes reliably and
-#: still gets everything.
-LOCKSTEP_INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                                 reliability=ReliabilityPolicy.BEST_EFFORT,
                                 durability=DurabilityPolicy.VOLATILE)
 
@@ -99,7 +90,7 @@ def input_qos(realtime, command=False):
     """QoS of a loop input in the given timing mode (module docstring)."""
     if realtime:
         return REALTIME_INPUT_QOS
-    return LOCKSTEP_INPUT_QOS
+    return COMMAND_QOS if command else STATE_QOS
 
 
 def steady_clock():
