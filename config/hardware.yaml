@@ -20,7 +20,6 @@
     # watchdogs (wall time)
     sensor_timeout_s: 0.05          # no sensor frame -> stop publishing state, fault, safe state
     command_timeout_s: 0.1          # no valve command -> fault, safe state
-    command_hold_s: 0.02            # no valve command -> valve at null until the next one
     # calibration (read-only)
     position_gain: 0.01             # Midori LP-100F: 100 mm over 0-10 V -> 0.01 m/V
     position_zero_voltage: 5.0      # x = 0 at mid-stroke

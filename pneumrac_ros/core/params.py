@@ -531,12 +531,6 @@ HARDWARE_BRIDGE_PARAMS = [
        'in that time)', 's', lo=0.001, hi=10.0),
     _p('command_timeout_s', 0.1, 'No valve command from the controllers for this long: fault '
        'command_timeout, safe state (as the controllers\' own watchdog_s)', 's', lo=0.001, hi=10.0),
-    _p('command_hold_s', 0.02, 'Running, no valve command for this long: the valve is put at '
-       'valve_null_voltage (not the safe state) until the next command, so that a stalled '
-       'controller does not leave it open off null until command_timeout_s (in the HIL benchmark a '
-       '38 ms stall with the valve 0.08 V off null slipped a held piston 0.17 mm). Above the '
-       'routine gaps of a loop without real-time priority (5-8 ms on this 2-core machine); 0: '
-       'the device keeps the last command', 's', lo=0.0, hi=10.0),
     # -- calibration (design.md 5; structural, a change would jump the state)
     _p('position_gain', 0.01, 'Potentiometer scale: Midori LP-100F, 100 mm electrical stroke across '
        'its 0-10 V supply (x = (V - position_zero_voltage) * position_gain; negative for a '
@@ -753,11 +747,6 @@ def cross_check(node, values, source=''):
             if not values[name] > 2.0 * period:
                 raise ParameterError(name, f'must exceed two sample periods (2/rate_hz = {2.0 * period:g} s): '
                                      'one late frame must not trip the watchdog', source)
-        hold = values['command_hold_s']
-        if hold and not 2.0 * period < hold < values['command_timeout_s']:
-            raise ParameterError('command_hold_s', f'must be 0 (off) or between two sample periods '
-                                 f'({2.0 * period:g} s) and command_timeout_s '
-                                 f"({values['command_timeout_s']:g} s)", source)
         if not values['bind_address'] or not values['device_address']:
             raise ParameterError('device_address', 'bind_address and device_address must not be empty',
                                  source)

@@ -30,7 +30,7 @@ LINK_COUNTERS = ('t', 'frames', 'lost', 'duplicates', 'out_of_order', 'foreign',
                  'safe_commands_sent', 'stale_valve_cmd', 'safe', 'fault', 'faults_raised',
                  'device_safe', 'device_watchdog', 'loop_latency_mean_s', 'loop_latency_max_s',
                  'loop_latency_p99_s', 'missed_cycles',
-                 'stalls', 'monitor_takeovers', 'command_holds')
+                 'stalls', 'monitor_takeovers')
 
 ANSWERS_KEPT = 512        # sample times remembered, to tag commands with their sensor frame
 LATENCY_WINDOW_S = 0.5    # the loop latency's window (mean, p99, max over this long)
@@ -93,9 +93,7 @@ class HostLink:
         self.drops = dict.fromkeys(DROP_REASONS, 0)
         self.foreign = self.timestamp_errors = 0
         self.commands_sent = self.safe_sent = self.send_errors = 0
-        self.stale_cmd = self.stalls = self.takeovers = self.holds = 0
-        self._last_command_sent = None   # wall time the controllers' last command went out
-        self._holding = False            # the valve put at null for want of commands
+        self.stale_cmd = self.stalls = self.takeovers = 0
         self.latency = LatencyWindow()   # frame arrival -> its valve command, s
         self._lat_t0 = clock()
         self.missed = 0                  # frames whose command came after the next frame
@@ -238,8 +236,6 @@ class HostLink:
             self._send(CommandFrame(self.session, self.cmd_seq.next(), int(now * 1e6), v, False,
                                     NO_SEQ if answered is None else answered[0]))
             self.commands_sent += 1
-            self._last_command_sent = now
-            self._holding = False
         self._transition(now)
 
     def clear(self, now):
@@ -287,7 +283,6 @@ class HostLink:
                                                       f'{now - self._last_loop:.3f} s'))
         self._last_loop = now
         self._announce(now, self.sup.tick(now))
-        self._hold_at_null(now)
         if self.sup.safe(now) and now - self._last_safe_sent >= SAFE_REPEAT_S:
             self._send_safe(now)
         if now >= self._next_beat:
@@ -300,23 +295,6 @@ class HostLink:
             self._lat_t0 = now
             self.latency.roll()
         self._transition(now)
-
-    def _hold_at_null(self, now):
-        """Running, but no command for command_hold_s: the valve at null until the next one
-        (the controllers' process stalled; the device would keep the last voltage)."""
-        hold = self.p['command_hold_s']
-        last = self._last_command_sent
-        if (hold <= 0.0 or self._holding or last is None or now - last <= hold
-                or self._last_state != 'running'):
-            return
-        self._holding = True
-        self.holds += 1
-        self.changed = True
-        self._send(CommandFrame(self.session, self.cmd_seq.next(), int(now * 1e6),
-                                self.p['valve_null_voltage'], False))
-        self._log('warning', f'no valve command for {now - last:.3f} s (command_hold_s = {hold:g} s): '
-                  f"the valve at {self.p['valve_null_voltage']:g} V until the next one "
-                  f'({self.holds} so far)', 'hold', 2.0)
 
     def _announce(self, now, new_faults):
         if new_faults:
@@ -358,7 +336,7 @@ class HostLink:
             device_watchdog=float(bool(flags & FLAG_DEVICE_WATCHDOG)),
             loop_latency_mean_s=self.latency.mean, loop_latency_max_s=self.latency.max,
             loop_latency_p99_s=self.latency.p99, missed_cycles=self.missed,
-            stalls=self.stalls, monitor_takeovers=self.takeovers, command_holds=self.holds)
+            stalls=self.stalls, monitor_takeovers=self.takeovers)
         self.changed = False
         return {'state': self.sup.state(now), 'faults': dict(self.sup.faults),
                 'waiting_for': self.sup.waiting_for(now), 'counters': counters,
