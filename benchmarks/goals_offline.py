@@ -27,6 +27,7 @@ import statistics
 import sys
 
 import numpy as np
+import yaml
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -37,6 +38,7 @@ from pneumrac_ros import contract as c  # noqa: E402
 from pneumrac_ros.core import params as core_params  # noqa: E402
 from pneumrac_ros.core.goals import MotionComplete  # noqa: E402
 from pneumrac_ros.core.runner import run  # noqa: E402
+from pneumrac_ros.experiments.sweep import SweepError, apply_overrides  # noqa: E402
 
 FIRST_GOAL_S = 0.5
 
@@ -55,25 +57,24 @@ def goal_sequence(seed, moves, start=0.0):
     return goals
 
 
-def _value(text):
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return {'true': True, 'false': False}.get(text.lower(), text)
-
-
 def load(files, settings):
-    """paper.yaml, the goals scenario, ``files``, then ``settings`` ('node.name=value'), in lockstep."""
+    """paper.yaml, the goals scenario, ``files``, then ``settings`` ('node.name=value', checked
+    by the schema as ``pneumrac sweep`` checks its grid), in lockstep."""
     params = core_params.load_params([core_params.config_path('paper.yaml'),
                                       core_params.scenario_path('goals'), *files])
+    overrides = {}
     for item in settings:
-        key, _, text = item.partition('=')
-        node, _, name = key.partition('.')
-        if node not in params or name not in params[node] or not text:
-            raise SystemExit(f'--set {item!r}: expected NODE.NAME=VALUE with a parameter of a loop node')
-        params[node][name] = _value(text)
+        key, sep, text = item.partition('=')
+        if not sep or '.' not in key:
+            raise SystemExit(f'--set {item!r}: expected NODE.NAME=VALUE')
+        try:
+            overrides[key] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise SystemExit(f'--set {item!r}: cannot parse the value') from None
+    try:
+        params = apply_overrides(params, overrides)
+    except SweepError as err:
+        raise SystemExit(f'--set: {err}') from None
     for values in params.values():
         if 'mode' in values:
             values['mode'] = 'lockstep'
