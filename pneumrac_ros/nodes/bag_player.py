@@ -217,6 +217,7 @@ class BagPlayer(Node):
         # lockstep replay: the latest sample time answered on each output topic
         self.answered = {}
         self.answer_timeouts = 0
+        self.incomplete_steps = 0    # steps the bag does not hold every input of: not awaited
         self._answer = threading.Condition()
         echo_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p['qos_depth'],
                               reliability=ReliabilityPolicy.RELIABLE)
@@ -317,6 +318,9 @@ class BagPlayer(Node):
             total = sum(self.played.values())
             late = (f', {self.answer_timeouts} lockstep steps timed out'
                     if self.answered else '')
+            if self.incomplete_steps:
+                late += (f', {self.incomplete_steps} steps with inputs missing from the bag not '
+                         'awaited')
             self.get_logger().info(f'played {total} messages in {self.passes} pass(es){late}; '
                                    f'counts {json.dumps(self.played, sort_keys=True)}')
             if not self._stop.is_set():
@@ -338,6 +342,8 @@ class BagPlayer(Node):
         by_sample_time = lockstep or p['order'] == 'sample_time'
         need_t = by_sample_time or self.clock_mode == 'sample_time'
         step_t = None                # sample time of the step being played (lockstep)
+        step_topics = set()          # the topics played at step_t
+        timed_topics = set()         # every topic with a sample time played so far
         with self._answer:
             for name in self.answered:
                 self.answered[name] = -math.inf
@@ -351,12 +357,21 @@ class BagPlayer(Node):
                 topic = conn.topic
                 if lockstep and t is not None:
                     if step_t is not None and t > step_t:
-                        waited = time.monotonic()
-                        if not self._await_answers(step_t):
-                            return
-                        if wall0 is not None:       # the schedule moves with the wait
-                            wall0 += time.monotonic() - waited
+                        # a step the bag holds only part of the inputs of (the recording
+                        # stopped inside it; a reference generator publishes one sample ahead)
+                        # cannot be answered: not awaited
+                        if step_topics >= timed_topics:
+                            waited = time.monotonic()
+                            if not self._await_answers(step_t):
+                                return
+                            if wall0 is not None:       # the schedule moves with the wait
+                                wall0 += time.monotonic() - waited
+                        else:
+                            self.incomplete_steps += 1
+                        step_topics = set()
                     step_t = t if step_t is None else max(step_t, t)
+                    step_topics.add(topic)
+                    timed_topics.add(topic)
                 if wall0 is None:
                     wall0, bag0 = time.monotonic(), stamp
                 else:
