@@ -53,8 +53,8 @@ __all__ = ['STATE_QOS', 'COMMAND_QOS', 'LATCHED_QOS', 'REALTIME_INPUT_QOS', 'HIS
 #: Reliable readers cost something: Fast DDS arms a timer per reliable reader and sample
 #: and wakes its event thread for it; best-effort lockstep inputs made lockstep across
 #: four processes 2234-2386 steps/s against 1915-2103 (benchmarks/ros_loop.py --only
-#: lockstep4, three runs each), but a bag player's lockstep replay then lost a step
-#: (test_player): a player does not re-offer, so the inputs stay reliable.
+#: lockstep4, three runs each), but a bag player's lockstep replay does not re-offer, so a
+#: message lost on its way would be a lost step: the inputs stay reliable.
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
