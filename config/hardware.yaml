@@ -20,6 +20,10 @@
     # watchdogs (wall time)
     sensor_timeout_s: 0.05          # no sensor frame -> stop publishing state, fault, safe state
     command_timeout_s: 0.1          # no valve command -> fault, safe state
+    # at rest, no command answering the last 2.5 ms of samples -> valve at null until the
+    # next one (the chatter about the null, kept through a late cycle, slips a held piston)
+    command_hold_s: 0.0025
+    command_hold_velocity: 0.02     # m/s: "at rest" (velocity noise 2 mm/s rms)
     # calibration (read-only)
     position_gain: 0.01             # Midori LP-100F: 100 mm over 0-10 V -> 0.01 m/V
     position_zero_voltage: 5.0      # x = 0 at mid-stroke

@@ -37,6 +37,7 @@ import itertools
 import math
 import os
 import re
+import select
 import shutil
 import signal
 import socket
@@ -627,6 +628,75 @@ def test_supervisor_waits_runs_and_latches_faults():
     assert sup.state(0.007) == 'waiting'                  # re-armed: the next command resumes
     sup.command(0.007)
     assert sup.state(0.008) == 'running'
+
+
+def test_link_puts_the_valve_at_null_in_a_late_cycle_at_rest():
+    """HostLink over real UDP sockets, the test as the device, on a stepped clock. Running,
+    the axis at rest: a sensor frame that finds no command answering the last
+    command_hold_s of samples sends one plain null command (not SAFE), counted, and
+    nothing more until the next command, which passes as it is. In motion the last command
+    is kept. command_hold_s 0 keeps it always; a value below a sample period is refused."""
+    from pneumrac_ros.hw.link import HostLink
+
+    def run(hold, moving):
+        bridge_port, device_port = free_udp_ports(2)
+        p = P.defaults('hardware_bridge')
+        p.update(bind_port=bridge_port, device_port=device_port, command_hold_s=hold)
+        device = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        device.bind(('127.0.0.1', device_port))
+        now = [100.0]
+        link = HostLink(p, publish=lambda values: None, log=lambda severity, text: None,
+                        clock=lambda: now[0])
+        # 0.1 m/s of travel in motion (0.01 V a frame at 0.01 m/V), far above the 0.02 m/s
+        volts = (lambda k: 4.0 + 0.01 * k) if moving else (lambda k: 5.0)
+
+        def frame(k):
+            now[0] = 100.0 + 0.001 * k
+            device.sendto(pack(SensorFrame(7, k, 1000 * k, volts(k), 3.0, 3.0)), link.bind)
+            assert select.select([link.sock], [], [], 2.0)[0]
+            link._drain(now[0])
+            link._tick(now[0])
+
+        def commands():
+            got = []
+            while select.select([device], [], [], 0.05)[0]:
+                f = unpack(device.recvfrom(1024)[0])
+                if isinstance(f, CommandFrame):
+                    got.append((f.valve_v, f.safe))
+            return got
+
+        try:
+            for k in range(40):          # commanded every sample: the filter settles
+                frame(k)
+                link.command(now[0], link.t_last, 6.0)
+            assert link.sup.state(now[0]) == 'running'
+            assert (6.0, False) in commands() and link.holds == 0
+            for k in range(40, 42):      # the last command answered t = 39 ms: 1, 2 ms later
+                frame(k)
+            early = commands()
+            for k in range(42, 47):      # 3 ms and more: past command_hold_s
+                frame(k)
+            late = commands()
+            link.command(now[0], link.t_last, 4.5)
+            after = commands()
+            return p, link, early, late, after
+        finally:
+            link.close()
+            device.close()
+
+    p, link, early, late, after = run(0.0025, moving=False)
+    null = p['valve_null_voltage']
+    assert early == [] and late == [(null, False)]
+    assert link.holds == 1 and link.snapshot(link.clock())['counters']['command_holds'] == 1
+    assert link.sup.state(link.clock()) == 'running'      # not a fault
+    assert after == [(4.5, False)]
+    _, link, early, late, _ = run(0.0025, moving=True)
+    assert early == [] and late == [] and link.holds == 0
+    _, link, early, late, _ = run(0.0, moving=False)
+    assert early == [] and late == [] and link.holds == 0
+    for bad in (0.0005, p['command_timeout_s']):
+        with pytest.raises(Exception, match='command_hold_s'):
+            P.validate('hardware_bridge', dict(p, command_hold_s=bad))
 
 
 def test_supervisor_watchdogs_pressure_and_sensor_range():

@@ -531,6 +531,15 @@ HARDWARE_BRIDGE_PARAMS = [
        'in that time)', 's', lo=0.001, hi=10.0),
     _p('command_timeout_s', 0.1, 'No valve command from the controllers for this long: fault '
        'command_timeout, safe state (as the controllers\' own watchdog_s)', 's', lo=0.001, hi=10.0),
+    _p('command_hold_s', 0.0025, 'Running, a sensor frame arrives and no valve command has answered '
+       'any sample of the last this long (sample time) while the axis stands still (speed below '
+       'command_hold_velocity): the valve is put at valve_null_voltage with a plain command (not '
+       'the safe state) until the next command. At rest a command is the force loop\'s chatter '
+       'about the null, and a device that keeps one through a late cycle pumps air and slips a '
+       'held piston; in motion the last command is the best guess and is kept. 0: the device '
+       'always keeps the last command', 's', lo=0.0, hi=10.0),
+    _p('command_hold_velocity', 0.02, 'The speed (filtered, m/s) below which command_hold_s applies '
+       '(the axis stands still: above the velocity noise at rest, 2 mm/s rms)', 'm/s', lo=0.0, hi=10.0),
     # -- calibration (design.md 5; structural, a change would jump the state)
     _p('position_gain', 0.01, 'Potentiometer scale: Midori LP-100F, 100 mm electrical stroke across '
        'its 0-10 V supply (x = (V - position_zero_voltage) * position_gain; negative for a '
@@ -747,6 +756,11 @@ def cross_check(node, values, source=''):
             if not values[name] > 2.0 * period:
                 raise ParameterError(name, f'must exceed two sample periods (2/rate_hz = {2.0 * period:g} s): '
                                      'one late frame must not trip the watchdog', source)
+        hold = values['command_hold_s']
+        if hold and not period <= hold < values['command_timeout_s']:
+            raise ParameterError('command_hold_s', f'must be 0 (off) or at least one sample period '
+                                 f'(1/rate_hz = {period:g} s) and below command_timeout_s '
+                                 f"({values['command_timeout_s']:g} s)", source)
         if not values['bind_address'] or not values['device_address']:
             raise ParameterError('device_address', 'bind_address and device_address must not be empty',
                                  source)

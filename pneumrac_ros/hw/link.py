@@ -30,7 +30,7 @@ LINK_COUNTERS = ('t', 'frames', 'lost', 'duplicates', 'out_of_order', 'foreign',
                  'safe_commands_sent', 'stale_valve_cmd', 'safe', 'fault', 'faults_raised',
                  'device_safe', 'device_watchdog', 'loop_latency_mean_s', 'loop_latency_max_s',
                  'loop_latency_p99_s', 'missed_cycles',
-                 'stalls', 'monitor_takeovers')
+                 'stalls', 'monitor_takeovers', 'command_holds')
 
 ANSWERS_KEPT = 512        # sample times remembered, to tag commands with their sensor frame
 LATENCY_WINDOW_S = 0.5    # the loop latency's window (mean, p99, max over this long)
@@ -93,7 +93,8 @@ class HostLink:
         self.drops = dict.fromkeys(DROP_REASONS, 0)
         self.foreign = self.timestamp_errors = 0
         self.commands_sent = self.safe_sent = self.send_errors = 0
-        self.stale_cmd = self.stalls = self.takeovers = 0
+        self.stale_cmd = self.stalls = self.takeovers = self.holds = 0
+        self._holding = False            # the valve put at null for want of a command
         self.latency = LatencyWindow()   # frame arrival -> its valve command, s
         self._lat_t0 = clock()
         self.missed = 0                  # frames whose command came after the next frame
@@ -213,6 +214,8 @@ class HostLink:
             del self.answers[next(iter(self.answers))]
         if self.sup.safe(now):
             self._send_safe(now)
+        else:
+            self._hold_at_null(now, t, xdot)
         self.publish((t, x, xdot, xddot, pa, pb))
         self._transition(now)
 
@@ -236,7 +239,32 @@ class HostLink:
             self._send(CommandFrame(self.session, self.cmd_seq.next(), int(now * 1e6), v, False,
                                     NO_SEQ if answered is None else answered[0]))
             self.commands_sent += 1
+            self._holding = False
         self._transition(now)
+
+    def _hold_at_null(self, now, t, xdot):
+        """Running, the axis at rest, and no command has answered a sample of the last
+        command_hold_s: the valve to null with a plain command until the next command.
+
+        At rest the force loop's command is chatter about the null (a few % of the valve's
+        travel either way, on sensor noise); the device would keep the last one through a
+        late cycle of the controllers (a process descheduled for a few ms) and pump air
+        into one chamber: a force step that slips a piston held by static friction. In
+        motion the last command is the best guess of the flow the move needs, so it is kept.
+        """
+        p = self.p
+        hold = p['command_hold_s']
+        if (hold <= 0.0 or self._holding or self._last_state != 'running'
+                or self._commanded_t is None or t - self._commanded_t <= hold
+                or abs(xdot) >= p['command_hold_velocity']):
+            return
+        self._holding = True
+        self.holds += 1
+        self.changed = True
+        self._send(CommandFrame(self.session, self.cmd_seq.next(), int(now * 1e6),
+                                p['valve_null_voltage'], False))
+        self._log('info', f'no valve command for {1e3 * (t - self._commanded_t):.1f} ms of samples at '
+                  f'rest: the valve at null until the next one ({self.holds} so far)', 'hold', 5.0)
 
     def clear(self, now):
         ok, message = self.sup.clear(now)
@@ -336,7 +364,7 @@ class HostLink:
             device_watchdog=float(bool(flags & FLAG_DEVICE_WATCHDOG)),
             loop_latency_mean_s=self.latency.mean, loop_latency_max_s=self.latency.max,
             loop_latency_p99_s=self.latency.p99, missed_cycles=self.missed,
-            stalls=self.stalls, monitor_takeovers=self.takeovers)
+            stalls=self.stalls, monitor_takeovers=self.takeovers, command_holds=self.holds)
         self.changed = False
         return {'state': self.sup.state(now), 'faults': dict(self.sup.faults),
                 'waiting_for': self.sup.waiting_for(now), 'counters': counters,
