@@ -2,7 +2,7 @@
 
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST .venv/bin/python benchmarks/hil_loop.py \\
         [--runs 10] [--duration 20] [--separate] [--drop P --corrupt P --duplicate P]
-        [--priority N] [--freeze]
+        [--priority N] [--emulator-priority N] [--freeze]
 
 Each run: ``pneumrac emulate-device --scenario step_60mm`` (the axis at rest at
 -30 mm) in its own process, started 3 s before the loop, so the device has been
@@ -10,7 +10,10 @@ streaming for a while when the controllers take it over; then the loop on the
 hardware bridge, composed in one process (``pneumrac bringup --hardware``) or, with
 ``--separate``, as four processes (bridge, force controller, MRAC, reference
 generator, each with config/hardware.yaml last); and a ``bag_recorder`` in its own
-process. No real-time priority unless ``--priority N`` (SCHED_FIFO for the loop).
+process. No real-time priority unless ``--priority N`` (SCHED_FIFO for the loop);
+``--emulator-priority N`` gives the emulator SCHED_FIFO N (its own ``--priority``): a
+real I/O device does not share the host's cores, and a loop at SCHED_FIFO otherwise
+starves the normal-priority emulator on a 2-core machine.
 
 Per run it prints the worst steady-state error of the steps (``pneumrac analyze``'s
 ``steady_state_error_mm`` of the recorded bag), whether the bridge faulted (its
@@ -68,6 +71,8 @@ def one_run(args, env, folder, k):
                              '--bind', f'127.0.0.1:{device_port}', '--bridge', f'127.0.0.1:{bridge_port}',
                              '--drop', str(args.drop), '--corrupt', str(args.corrupt),
                              '--duplicate', str(args.duplicate), '--seed', str(k + 1)]
+    if args.emulator_priority:
+        emu_cmd += ['--priority', str(args.emulator_priority)]
     procs = [subprocess.Popen(emu_cmd, env=env, stdout=logs['emulator'], stderr=subprocess.STDOUT)]
     chrt = ['chrt', '-f', str(args.priority)] if args.priority else []
     try:
@@ -146,6 +151,8 @@ def main(argv=None):
     ap.add_argument('--corrupt', type=float, default=0.0)
     ap.add_argument('--duplicate', type=float, default=0.0)
     ap.add_argument('--priority', type=int, default=0, help='SCHED_FIFO priority of the loop (chrt)')
+    ap.add_argument('--emulator-priority', type=int, default=0,
+                    help='SCHED_FIFO priority of the emulator (its --priority; 0: normal scheduling)')
     ap.add_argument('--freeze', action='store_true', help='SIGSTOP the loop after 10 s; time the safe state')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', '43')))
     ap.add_argument('--keep', action='store_true', help='keep the bags and logs')
@@ -157,7 +164,8 @@ def main(argv=None):
     faults = ', '.join(f'--{k} {getattr(args, k)}' for k in ('drop', 'corrupt', 'duplicate')
                        if getattr(args, k))
     print(f'HIL step_60mm, {kind}{", " + faults if faults else ""}'
-          f'{f", SCHED_FIFO {args.priority}" if args.priority else ", normal scheduling"}: '
+          f'{f", SCHED_FIFO {args.priority}" if args.priority else ", normal scheduling"}'
+          f'{f", emulator at SCHED_FIFO {args.emulator_priority}" if args.emulator_priority else ""}: '
           f'{args.runs} runs of {args.duration:g} s (logs in {folder})')
     results = []
     for k in range(args.runs):
