@@ -2,7 +2,7 @@
 
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST .venv/bin/python benchmarks/hil_loop.py \\
         [--runs 10] [--duration 20] [--separate] [--drop P --corrupt P --duplicate P]
-        [--priority N] [--emulator-priority N] [--freeze]
+        [--priority N] [--emulator-priority N] [--in-process-recorder] [--freeze]
 
 Each run: ``pneumrac emulate-device --scenario step_60mm`` (the axis at rest at
 -30 mm) in its own process, started 3 s before the loop, so the device has been
@@ -10,7 +10,8 @@ streaming for a while when the controllers take it over; then the loop on the
 hardware bridge, composed in one process (``pneumrac bringup --hardware``) or, with
 ``--separate``, as four processes (bridge, force controller, MRAC, reference
 generator, each with config/hardware.yaml last); and a ``bag_recorder`` in its own
-process. No real-time priority unless ``--priority N`` (SCHED_FIFO for the loop);
+process (``--in-process-recorder``: the composed process records the bag itself, as
+``pneumrac bringup`` does by default). No real-time priority unless ``--priority N`` (SCHED_FIFO for the loop);
 ``--emulator-priority N`` gives the emulator SCHED_FIFO N (its own ``--priority``): a
 real I/O device does not share the host's cores, and a loop at SCHED_FIFO otherwise
 starves the normal-priority emulator on a 2-core machine.
@@ -77,9 +78,10 @@ def one_run(args, env, folder, k):
     chrt = ['chrt', '-f', str(args.priority)] if args.priority else []
     try:
         time.sleep(3.0)                       # the device streams before the loop takes over
-        procs.append(subprocess.Popen(
-            node_command('bag_recorder') + ['--ros-args', '-p', f'path:={bag}', '-p', 'mode:=realtime'],
-            env=env, stdout=logs['recorder'], stderr=subprocess.STDOUT))
+        if not args.in_process_recorder:
+            procs.append(subprocess.Popen(
+                node_command('bag_recorder') + ['--ros-args', '-p', f'path:={bag}', '-p', 'mode:=realtime'],
+                env=env, stdout=logs['recorder'], stderr=subprocess.STDOUT))
         time.sleep(1.0)
         if args.separate:
             loop = [chrt + node_command('hardware_bridge') + ['--ros-args', '--params-file', hardware]
@@ -92,7 +94,8 @@ def one_run(args, env, folder, k):
             for cmd in loop:
                 procs.append(subprocess.Popen(cmd, env=env, stdout=logs['loop'], stderr=subprocess.STDOUT))
         else:
-            cmd = chrt + _pneumrac() + ['bringup', '--hardware', '--no-bag', '--scenario', 'step_60mm',
+            record = ['--bag', bag] if args.in_process_recorder else ['--no-bag']
+            cmd = chrt + _pneumrac() + ['bringup', '--hardware', *record, '--scenario', 'step_60mm',
                                         '--duration', str(args.duration), '--ros-args'] + ports
             procs.append(subprocess.Popen(cmd, env=env, stdout=logs['loop'], stderr=subprocess.STDOUT))
         start = time.monotonic()
@@ -153,6 +156,9 @@ def main(argv=None):
     ap.add_argument('--priority', type=int, default=0, help='SCHED_FIFO priority of the loop (chrt)')
     ap.add_argument('--emulator-priority', type=int, default=0,
                     help='SCHED_FIFO priority of the emulator (its --priority; 0: normal scheduling)')
+    ap.add_argument('--in-process-recorder', action='store_true',
+                    help="composed: the loop's process records the bag itself (bringup --bag), no "
+                         'recorder process')
     ap.add_argument('--freeze', action='store_true', help='SIGSTOP the loop after 10 s; time the safe state')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', '43')))
     ap.add_argument('--keep', action='store_true', help='keep the bags and logs')
@@ -160,7 +166,11 @@ def main(argv=None):
     env = _env()
     env['ROS_DOMAIN_ID'] = str(args.domain)
     folder = tempfile.mkdtemp(prefix='pneumrac_hil_')
+    if args.in_process_recorder and args.separate:
+        ap.error('--in-process-recorder is for the composed loop')
     kind = 'separate processes' if args.separate else 'composed'
+    if args.in_process_recorder:
+        kind += ', the loop recording its own bag'
     faults = ', '.join(f'--{k} {getattr(args, k)}' for k in ('drop', 'corrupt', 'duplicate')
                        if getattr(args, k))
     print(f'HIL step_60mm, {kind}{", " + faults if faults else ""}'
