@@ -49,19 +49,27 @@ MEASURED = ((2, 155 / 20000), (3, 25 / 20000), (4, 9 / 20000), (5, 5 / 20000),
 
 def table_from_bags(paths):
     """The late-cycle table of recorded runs: per sample, the probability of each gap g
-    (>= 2) between consecutive sample times that valve commands answered."""
+    (>= 2 sample periods, the period the bag's state stamps show) between consecutive
+    sample times that valve commands answered."""
     from pneumrac_ros import bags
     from pneumrac_ros import contract as c
     counts, samples = {}, 0
     for path in paths:
-        arrays = bags.read_bag(path).arrays
-        ticks = np.unique(np.round(arrays[c.VALVE_CMD][:, 0] * 1e3).astype(np.int64))
-        samples += len(arrays[c.STATE])
+        try:
+            arrays = bags.read_bag(path).arrays
+        except bags.BagError as exc:
+            raise SystemExit(f'--from-bags: {exc}') from None
+        state = arrays.get(c.STATE)
+        if state is None or len(state) < 2 or c.VALVE_CMD not in arrays:
+            continue
+        period = float(np.median(np.diff(state[:, 0])))
+        ticks = np.unique(np.round(arrays[c.VALVE_CMD][:, 0] / period).astype(np.int64))
+        samples += len(state)
         for g in np.diff(ticks):
             if g >= 2:
                 counts[int(g)] = counts.get(int(g), 0) + 1
     if not samples:
-        raise SystemExit('--from-bags: no state in those bags')
+        raise SystemExit('--from-bags: no state and valve commands in those bags')
     return tuple((g, n / samples) for g, n in sorted(counts.items()))
 
 
