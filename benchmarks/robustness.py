@@ -37,12 +37,14 @@ REQUIRED_FRACTION = 0.95
 SCENARIOS = ('step_60mm', 'sine_1hz')
 
 
-def run_study(n=50, seed=1, jobs=None, controllers=('config/hardware.yaml',), durations=None,
-              log=print):
+def run_study(n=50, seed=1, jobs=None, controllers=None, durations=None, log=print):
     """The study as a dict: ``draws`` (one entry a plant: overrides, and per scenario its
     status and metrics), ``targets`` (the fraction that meets each), ``statuses``."""
     from pneumrac_ros.experiments import tolerances as T
     from pneumrac_ros.experiments.sweep import sweep
+    from pneumrac_ros.core import params as core_params
+    if controllers is None:
+        controllers = (core_params.config_path('hardware.yaml'),)
     durations = durations or {}
     points = T.draws(n, seed)
     out = [{'index': i, 'overrides': p, 'runs': {}} for i, p in enumerate(points)]
@@ -110,7 +112,7 @@ def plot_study(study, path):
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
     fig.suptitle(f'robustness: {study["n"]} plants (seed {study["seed"]}), controllers '
-                 f'{", ".join(study["controllers"]) or "paper.yaml"}', fontsize=10)
+                 f'{", ".join(os.path.basename(c) for c in study["controllers"]) or "paper.yaml"}', fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -124,15 +126,25 @@ def main(argv=None):
     ap.add_argument('--jobs', type=positive_int, help='worker processes (default: CPU count)')
     ap.add_argument('--out', default='results/robustness',
                     help='output folder (default results/robustness/)')
-    ap.add_argument('--controllers', nargs='+', default=['config/hardware.yaml'], metavar='FILE',
+    ap.add_argument('--controllers', nargs='+', metavar='FILE',
                     help="params files over paper.yaml and the scenario ('none': paper.yaml "
-                         'alone; default config/hardware.yaml)')
+                         "alone; default the package's config/hardware.yaml)")
     ap.add_argument('--duration-step', type=positive_float, metavar='S',
                     help='step_60mm duration (default: the scenario\'s, 20 s)')
     ap.add_argument('--duration-sine', type=positive_float, metavar='S',
                     help='sine_1hz duration (default: the scenario\'s, 10 s)')
     args = ap.parse_args(argv)
-    controllers = [] if args.controllers == ['none'] else args.controllers
+    from pneumrac_ros.core import params as core_params
+    if args.controllers is None:
+        # the package's file, not one relative to where the study is started from
+        controllers = [core_params.config_path('hardware.yaml')]
+    elif args.controllers == ['none']:
+        controllers = []
+    else:
+        controllers = args.controllers
+        missing = [f for f in controllers if not os.path.isfile(f)]
+        if missing:
+            ap.error(f'--controllers: no such file: {", ".join(missing)}')
     t0 = time.perf_counter()
     study = run_study(args.n, args.seed, args.jobs, controllers,
                       {'step_60mm': args.duration_step, 'sine_1hz': args.duration_sine})

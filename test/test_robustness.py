@@ -74,14 +74,17 @@ def test_measure_sees_a_hunting_hold_in_the_truth():
     assert T.classify(m) == 'limit cycle'
 
 
-def test_a_short_study_writes_every_draw_and_the_fractions(tmp_path):
+def test_a_short_study_writes_every_draw_and_the_fractions(tmp_path, monkeypatch):
     R = _study_module()
     out = tmp_path / 'rob'
+    # started from another folder: the default controllers are the package's file
+    monkeypatch.chdir(tmp_path)
     code = R.main(['--n', '2', '--seed', '3', '--jobs', '1', '--out', str(out),
                    '--duration-step', '3.0', '--duration-sine', '2.5'])
     assert code in (0, 1)
     doc = json.loads((out / 'robustness.json').read_text())
-    assert doc['n'] == 2 and doc['seed'] == 3 and doc['controllers'] == ['config/hardware.yaml']
+    assert doc['n'] == 2 and doc['seed'] == 3
+    assert doc['controllers'] == [P.config_path('hardware.yaml')]
     assert [d['overrides'] for d in doc['draws']] == T.draws(2, 3)
     for d in doc['draws']:
         for s in R.SCENARIOS:
@@ -95,3 +98,12 @@ def test_a_short_study_writes_every_draw_and_the_fractions(tmp_path):
     assert sum(doc['statuses']['step_60mm'].values()) == 2
     assert (out / 'robustness.png').read_bytes()[:4] == b'\x89PNG'
     assert code == (0 if R.passed(doc) else 1)
+
+
+def test_a_controllers_file_that_is_not_there_is_a_one_line_error(tmp_path, capsys):
+    R = _study_module()
+    with pytest.raises(SystemExit) as exc:
+        R.main(['--n', '1', '--controllers', str(tmp_path / 'nope.yaml'), '--out', str(tmp_path)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert 'no such file' in err and 'nope.yaml' in err and 'Traceback' not in err
