@@ -2,7 +2,7 @@
 
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST .venv/bin/python benchmarks/hil_loop.py \\
         [--runs 10] [--duration 20] [--separate] [--drop P --corrupt P --duplicate P]
-        [--priority N] [--emulator-priority N] [--in-process-recorder] [--freeze]
+        [--priority N] [--emulator-priority N] [--in-process-recorder] [--freeze] [--no-probe]
 
 Each run: ``pneumrac emulate-device --scenario step_60mm`` (the axis at rest at
 -30 mm) in its own process, started 3 s before the loop, so the device has been
@@ -22,6 +22,12 @@ log), and the emulator's loop latency (sample sent -> its command received) p50 
 p99. ``--freeze``: after 10 s the loop's process is frozen (SIGSTOP) and the time
 until the device sees the safe state is measured from the emulator's event lines
 (the floor: 2 x command_timeout_s = 0.2 s).
+
+Beside the loop runs a probe, a process of its own that only sleeps 2 ms at a time and
+notes every wake-up more than 20 ms late (``--no-probe``: none). Each run prints the
+probe's stalls and the emulator's own overruns (a device on its own hardware would not
+have them), and names a bridge fault that came within 0.3 s of a stall of either of
+40 ms or more: the machine stalled (the scheduler, the VM), not only the loop's process.
 """
 
 import argparse
@@ -41,6 +47,26 @@ from pneumrac_ros.experiments.processes import _env, free_udp_ports, node_comman
 
 CONTROLLERS = ('force_controller', 'mrac_controller', 'reference_generator')
 
+#: The probe: a process of its own, no part of the loop, that sleeps 2 ms at a time and
+#: prints every wake-up that came more than PROBE_GAP_S late. A stall it shares with the
+#: loop is the machine's (the scheduler, the VM), not the loop's.
+PROBE_GAP_S = 0.02
+PROBE_CODE = '''
+import sys, time
+gap = float(sys.argv[1])
+last = time.monotonic()
+while True:
+    time.sleep(0.002)
+    now = time.monotonic()
+    if now - last > gap:
+        print(f"gap end={now:.6f} ms={(now - last) * 1e3:.1f}", flush=True)
+    last = now
+'''
+#: A fault is counted as the machine's when the probe or the emulator stalled this long
+#: within FAULT_WINDOW_S before it (the bridge's watchdogs fire at the end of a stall).
+MACHINE_STALL_S = 0.04
+FAULT_WINDOW_S = (0.3, 0.05)
+
 
 
 
@@ -59,6 +85,30 @@ def _emulator_events(path):
     return events
 
 
+def _probe_gaps(path):
+    """[(end, length)] of the probe's late wake-ups, monotonic s."""
+    gaps = []
+    with open(path, encoding='utf-8') as f:
+        for line in f:
+            m = re.match(r'gap end=([0-9.]+) ms=([0-9.]+)', line)
+            if m:
+                gaps.append((float(m.group(1)), float(m.group(2)) * 1e-3))
+    return gaps
+
+
+def _fault_times(loop_log, wall_to_mono):
+    """[(monotonic s, fault name)] of the bridge's FAULT lines (ROS log stamps are wall time)."""
+    return [(float(m.group(1)) - wall_to_mono, m.group(2))
+            for m in re.finditer(r'\[(?:ERROR|FATAL)\] \[([0-9.]+)\] \[[^\]]*\]: FAULT (\w+)', loop_log)]
+
+
+def _machine_stall(t_fault, stalls):
+    """The longest of ``stalls`` [(end, length)] that overlaps the window before t_fault."""
+    lo, hi = t_fault - FAULT_WINDOW_S[0], t_fault + FAULT_WINDOW_S[1]
+    hits = [length for end, length in stalls if end >= lo and end - length <= hi]
+    return max(hits, default=0.0)
+
+
 def one_run(args, env, folder, k):
     bridge_port, device_port = free_udp_ports(2)
     ports = ['-p', f'hardware_bridge:bind_port:={bridge_port}',
@@ -75,6 +125,10 @@ def one_run(args, env, folder, k):
     if args.emulator_priority:
         emu_cmd += ['--priority', str(args.emulator_priority)]
     procs = [subprocess.Popen(emu_cmd, env=env, stdout=logs['emulator'], stderr=subprocess.STDOUT)]
+    probe_path = os.path.join(folder, f'run{k}_probe.log')
+    probe = (subprocess.Popen([sys.executable, '-c', PROBE_CODE, repr(PROBE_GAP_S)],
+                              stdout=open(probe_path, 'w'), stderr=subprocess.STDOUT)
+             if args.probe else None)
     chrt = ['chrt', '-f', str(args.priority)] if args.priority else []
     try:
         time.sleep(3.0)                       # the device streams before the loop takes over
@@ -119,6 +173,8 @@ def one_run(args, env, folder, k):
                 if p.poll() is None:
                     os.kill(p.pid, signal.SIGCONT)
         stop_processes(procs[2:] + procs[1:2] + procs[:1])
+        if probe is not None:
+            stop_processes([probe])
         for f in logs.values():
             f.flush()
     logs['loop'].seek(0)
@@ -128,6 +184,17 @@ def one_run(args, env, folder, k):
     for f in logs.values():
         f.close()
     faults = sorted(set(re.findall(r'FAULT (\w+)', loop_log)))
+    # stalls of the machine: the probe's, and the emulator's own overruns (a device on its
+    # own hardware would not have them); the bridge's faults, and which of them fell in one
+    wall_to_mono = time.time() - time.monotonic()
+    probe_gaps = _probe_gaps(probe_path) if args.probe else []
+    emu_late = []
+    for m in re.finditer(r'event mono=([0-9.]+) t=[0-9.]+ overrun late=([0-9.]+)', emu_log):
+        emu_late.append((float(m.group(1)), float(m.group(2))))
+    machine = [g for g in probe_gaps + emu_late if g[1] >= MACHINE_STALL_S]
+    fault_events = _fault_times(loop_log, wall_to_mono)
+    machine_faults = [name for t, name in fault_events if _machine_stall(t, machine) > 0.0]
+    probe_max = max((g[1] for g in probe_gaps), default=0.0)
     m = re.search(r'loop latency \(sample sent -> its command received\) p50 ([0-9.]+) ms, p99 ([0-9.]+) ms',
                   emu_log)
     p50, p99 = (float(m.group(1)), float(m.group(2))) if m else (None, None)   # no paired commands
@@ -142,7 +209,9 @@ def one_run(args, env, folder, k):
         emu_path = os.path.join(folder, f'run{k}_emulator.log')
         safe = [e for e in _emulator_events(emu_path) if e[2] == 'safe_on' and e[0] >= frozen_at]
         freeze_s = safe[0][0] - frozen_at if safe else None
-    return dict(sse=sse, faults=faults, p50=p50, p99=p99, freeze_s=freeze_s)
+    return dict(sse=sse, faults=faults, p50=p50, p99=p99, freeze_s=freeze_s,
+                machine_faults=machine_faults, probe_gaps=len(probe_gaps), probe_max=probe_max,
+                emulator_late_max=max((g[1] for g in emu_late), default=0.0))
 
 
 def main(argv=None):
@@ -162,6 +231,8 @@ def main(argv=None):
     ap.add_argument('--freeze', action='store_true', help='SIGSTOP the loop after 10 s; time the safe state')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', '43')))
     ap.add_argument('--keep', action='store_true', help='keep the bags and logs')
+    ap.add_argument('--no-probe', dest='probe', action='store_false',
+                    help='no stall probe process beside the loop')
     args = ap.parse_args(argv)
     env = _env()
     env['ROS_DOMAIN_ID'] = str(args.domain)
@@ -185,8 +256,17 @@ def main(argv=None):
         freeze = f", frozen -> device safe in {r['freeze_s'] * 1e3:.0f} ms" if r['freeze_s'] is not None else ''
         latency = (f"p50 {r['p50']:.2f} ms, p99 {r['p99']:.2f} ms" if r['p99'] is not None
                    else 'none (the emulator saw no command answer a sample)')
+        machine = ''
+        if args.probe:
+            machine = (f"; probe: {r['probe_gaps']} stalls > {PROBE_GAP_S * 1e3:.0f} ms"
+                       + (f" (max {r['probe_max'] * 1e3:.0f} ms)" if r['probe_gaps'] else ''))
+        if r['emulator_late_max'] > 0.0:
+            machine += f"; emulator {r['emulator_late_max'] * 1e3:.0f} ms late"
+        if r['machine_faults']:
+            machine += f" (in a machine stall: {', '.join(r['machine_faults'])})"
         print(f"  run {k + 1}: steady-state error (worst step) {sse}; faults: "
-              f"{', '.join(r['faults']) or 'none'}; emulator loop latency {latency}{freeze}", flush=True)
+              f"{', '.join(r['faults']) or 'none'}; emulator loop latency {latency}{machine}{freeze}",
+              flush=True)
     p99 = sorted(r['p99'] for r in results if r['p99'] is not None)
     p99_text = f'{p99[0]:.2f}-{p99[-1]:.2f} ms' if p99 else 'none (no paired commands)'
     if args.freeze:
@@ -202,8 +282,12 @@ def main(argv=None):
     else:
         ok = [r for r in results if r['sse'] is not None and r['sse'] < (0.1 if faults else 0.05)
               and not r['faults']]
+        faulted = [r for r in results if r['faults']]
+        in_stall = [r for r in faulted if r['machine_faults']]
         print(f'{len(ok)} of {len(results)} runs below {0.1 if faults else 0.05} mm without a fault; '
-              f'emulator p99 {p99_text}')
+              f'emulator p99 {p99_text}'
+              + (f'; {len(in_stall)} of the {len(faulted)} faulted runs faulted in a stall of the '
+                 f'machine (the probe or the emulator >= {MACHINE_STALL_S * 1e3:.0f} ms)' if faulted else ''))
     if not args.keep:
         shutil.rmtree(folder, ignore_errors=True)
     return 0

@@ -1,0 +1,52 @@
+"""benchmarks/hil_loop.py's stall probe: it runs, and a fault is put down to the machine only
+when a stall of the machine overlaps the moments before it."""
+
+import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import time
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
+
+
+def _hil_module():
+    spec = importlib.util.spec_from_file_location('hil_loop', os.path.join(ROOT, 'benchmarks', 'hil_loop.py'))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_probe_reports_a_stall_it_was_put_through(tmp_path):
+    H = _hil_module()
+    out = tmp_path / 'probe.log'
+    with open(out, 'w') as f:
+        probe = subprocess.Popen([sys.executable, '-c', H.PROBE_CODE, '0.02'], stdout=f)
+        try:
+            time.sleep(0.5)
+            os.kill(probe.pid, signal.SIGSTOP)   # a stall of the probe of 0.3 s at least
+            time.sleep(0.3)
+            os.kill(probe.pid, signal.SIGCONT)
+            time.sleep(0.3)
+        finally:
+            probe.terminate()
+            probe.wait()
+    gaps = H._probe_gaps(str(out))
+    assert any(length >= 0.3 for _end, length in gaps), gaps
+
+
+def test_a_fault_counts_as_the_machines_only_within_its_window():
+    H = _hil_module()
+    log = ('[WARN] [1000.000000] [hardware_bridge]: safe state: waiting for valve commands\n'
+           '[ERROR] [1010.500000] [hardware_bridge]: FAULT command_timeout: no valve command for 0.136 s\n'
+           '[ERROR] [1020.000000] [hardware_bridge]: FAULT internal_error: the safety loop stalled\n')
+    faults = H._fault_times(log, wall_to_mono=1000.0)
+    assert faults == [(10.5, 'command_timeout'), (20.0, 'internal_error')]
+    # a stall of 80 ms that ended 0.1 s before the first fault; none near the second
+    stalls = [(10.4, 0.08), (15.0, 0.2)]
+    assert H._machine_stall(10.5, stalls) == 0.08
+    assert H._machine_stall(20.0, stalls) == 0.0
+    # one that ended after the window, but began inside it, counts too
+    assert H._machine_stall(30.0, [(30.2, 0.2)]) == 0.2
+    assert H._machine_stall(30.0, [(29.5, 0.1)]) == 0.0
