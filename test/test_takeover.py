@@ -49,6 +49,17 @@ def _rows(collector, topic):
     return np.array(collector.rows[topic], dtype=float).reshape(-1, len(c.FIELDS[topic]))
 
 
+def _kill_time(collector, topic, t_heard):
+    """The sample time at which the killed node died, as well as this collector can tell.
+
+    ``t_heard`` is the newest state the collector had when the kill was sent; on a busy
+    machine the collector (five topics at 1 kHz, in Python) can be a few hundred ms behind
+    the plant, so the node lived on past it. Its own last output (``topic``, which only it
+    publishes), heard from the backlog afterwards, is the better bound."""
+    rows = collector.rows[topic]
+    return max(t_heard, rows[-1][0]) if rows else t_heard
+
+
 def _spin_for(executor, seconds):
     end = time.monotonic() + seconds
     while time.monotonic() < end:
@@ -114,6 +125,7 @@ def test_kill_9_of_a_controller_nulls_the_valve_and_a_restart_takes_over(udp_con
         # SIGKILLed: the loop then pauses; the rule is in sample time)
         spin_until(executor, lambda: collector.latest(c.VALVE_CMD) > t_kill + 0.7, 30.0,
                    '0.7 s of sample time after the kill')
+        t_kill = _kill_time(collector, c.FORCE_CMD, t_kill)
         # (this collector may miss the dead MRAC's last force commands, which the force
         # controller did get: judge by the valve commands alone)
         valve = _rows(collector, c.VALVE_CMD)
@@ -170,6 +182,7 @@ def test_kill_9_of_a_controller_nulls_the_valve_and_a_restart_takes_over(udp_con
         t_kill = collector.latest(c.STATE)
         spin_until(executor, lambda: collector.latest(c.PLANT_TRUTH) > t_kill + 0.7, 30.0,
                    '0.7 s of sample time after the kill')
+        t_kill = _kill_time(collector, c.VALVE_CMD, t_kill)
         truth = _rows(collector, c.PLANT_TRUTH)
         later = truth[truth[:, 0] > t_kill + WATCHDOG_S + 0.1]
         assert len(later) > 200 and np.abs(later[:, 7]).max() < 0.02, 'the spool is not at null'
