@@ -330,11 +330,15 @@ def test_command_gap_no_longer_leaves_a_limit_cycle():
 
 
 def test_command_gap_with_hardware_delay_recovers():
-    # hardware.yaml's kv = 100 with 2 ms of sample-to-command delay, a 10 ms gap at 0.62 s
-    err, ptp = _gap_run(0.62, 0.010, delay=2, duration=2.5, kv=100.0, fc_mean_min=-40.0)
+    # hardware.yaml's kv = 100 with 2 ms of sample-to-command delay, a 10 ms gap at 0.62 s:
+    # a limit cycle without the dissipative projection and without rest_exit_time, none
+    # with either of them
+    err, ptp = _gap_run(0.62, 0.010, delay=2, duration=2.5, kv=100.0, fc_mean_min=-40.0,
+                        rest_exit_time=0.0)
     assert ptp > 3.0
-    err, ptp = _gap_run(0.62, 0.010, delay=2, duration=2.5, kv=100.0)
-    assert err < 0.05 and ptp < 0.2
+    for over in ({}, {'fc_mean_min': -40.0}, {'rest_exit_time': 0.0}):
+        err, ptp = _gap_run(0.62, 0.010, delay=2, duration=2.5, kv=100.0, **over)
+        assert err < 0.05 and ptp < 0.2, over
 
 
 def test_runner_valve_hook_identity_is_the_default_path():
@@ -521,8 +525,44 @@ def test_the_at_rest_integral_is_released_when_the_piston_breaks_away():
             c.step(1e-3, -0.0002, 0.0, 0.0, 0.0)
         wound = c.integral
         assert wound > 3.0
-        c.step(1e-3, -0.00019, 0.02, 0.0, 0.0)      # broke away (model at rest)
+        for k in range(4):                          # broke away (model at rest): fast for
+            c.step(1e-3, -0.00019 + 1e-5 * k, 0.02, 0.0, 0.0)   # rest_exit_time, 5 ms
+        wound = c.integral
+        c.step(1e-3, -0.00015, 0.02, 0.0, 0.0)
         assert c.integral == (wound if left is None else left)
+
+
+def test_a_velocity_noise_crossing_is_not_a_break_away():
+    """|x'| at or above rest_velocity for less than rest_exit_time (5 ms) leaves the at-rest
+    rules on: the integral is kept and the friction direction still comes from e; from the
+    5th sample the piston counts as moving, and below rest_velocity at rest again at once.
+    rest_exit_time 0 is the rule without it (the first such sample is a break-away)."""
+    def stuck(**over):
+        c = MracController(mrac_params(fcpos_hat0=4.0, fcneg_hat0=5.0, gamma1=0.0, gamma2=0.0,
+                                       gamma3=0.0, **over))
+        c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+        for _ in range(200):                        # stuck 0.2 mm short: the integral grows
+            c.step(1e-3, -0.0002, 0.0, 0.0, 0.0)
+        return c
+    c = stuck()
+    wound = c.integral
+    at_rest = c.step(1e-3, -0.0002, 0.0, 0.0, 0.0).fd
+    wound = c.integral
+    for _ in range(4):                              # 4 ms of noise at -15 mm/s: not motion
+        out = c.step(1e-3, -0.0002, -0.015, 0.0, 0.0)
+        assert not c.moving and c.integral > wound
+        wound = c.integral
+    # the friction term is still +F_cpos^ sat(e / rest_error) (e > 0), not -F_cneg^
+    assert c.regressor(-0.015, 2e-4, c.moving) == (0.4, 0.0)
+    assert out.fd > at_rest - 1.05 * 200.0 * 0.015 - 0.1
+    c.step(1e-3, -0.0002, -0.015, 0.0, 0.0)         # the 5th: moving, released
+    assert c.moving and c.integral == 0.0
+    c.step(1e-3, -0.0002, 0.0, 0.0, 0.0)
+    assert not c.moving
+    # without the rule the first crossing is a break-away
+    c = stuck(rest_exit_time=0.0)
+    c.step(1e-3, -0.0002, -0.015, 0.0, 0.0)
+    assert c.moving and c.integral == 0.0
 
 
 def test_fd_dot_without_the_measured_acceleration():

@@ -30,7 +30,9 @@ Variants (parameter ``variant``):
     ``rest_integral_limit``, restarted at every new move) supplies the Stribeck excess and
     any static offset; it is released when the piston breaks away
     (``rest_integral_release``), and optionally reset when e changes sign
-    (``rest_integral_reset``, off);
+    (``rest_integral_reset``, off). The piston counts as moving again only once |x'|
+    has stayed at or above ``rest_velocity`` for ``rest_exit_time`` (5 ms): a crossing
+    by velocity noise is not a break-away;
   * adaptation only where it measures friction: none at rest, none while |e| exceeds
     ``adapt_error_max`` during the flow-limited transient of a step (``adapt_gate``:
     'step' arms that hold at a jump of r and lifts it when model and piston have arrived;
@@ -117,6 +119,7 @@ class MracParams:
     adapt_gate: str
     adapt_step_jump: float
     rest_integral_release: bool
+    rest_exit_time: float
     fd_dot_acceleration: bool
     extended: bool = field(init=False)
     symmetric: bool = field(init=False)
@@ -223,6 +226,8 @@ class MracController:
         step restarts the reference model at the measured position, at rest."""
         self.started = False
         self.integral = 0.0
+        self.moving = False          # extended: the piston counts as moving (rest_exit_time)
+        self._fast_for = 0.0         # s that |x'| has been at or above rest_velocity
         self.gate_armed = False      # adapt_gate 'step': a step's transient is under way
         self.last: MracOutput | None = None
         self.tracker: Tracker | None = None   # the take-over's reference until it is on r
@@ -234,11 +239,14 @@ class MracController:
         self.fcpos_hat = p.fcpos_hat0
         self.fcneg_hat = p.fcpos_hat0 if p.symmetric else p.fcneg_hat0
 
-    def regressor(self, xdot: float, e: float) -> tuple[float, float]:
+    def regressor(self, xdot: float, e: float, moving: bool | None = None) -> tuple[float, float]:
         """(sat1, sat2) of H (Eq. 3-4) for this step from the velocity xdot (m/s), or at rest
-        from the error e (m) (extended)."""
+        from the error e (m) (extended). ``moving``: whether the piston counts as moving
+        (:meth:`step` passes its debounced :attr:`moving`); by default |xdot| >= rest_velocity."""
         p = self.config
-        if p.extended and abs(xdot) < p.rest_velocity:
+        if moving is None:
+            moving = abs(xdot) >= p.rest_velocity
+        if p.extended and not moving:
             s = sat(e / p.rest_error)
             return max(s, 0.0), min(s, 0.0)
         return (1.0 if xdot > 0.0 else 0.0), (-1.0 if xdot < 0.0 else 0.0)
@@ -294,7 +302,12 @@ class MracController:
         e = xm - x
         ed = xmd - xdot
         e1 = ed + p.eta * e
-        s1, s2 = self.regressor(xdot, e)
+        if p.extended:
+            self._update_moving(dt, xdot)
+        s1, s2 = self.regressor(xdot, e, self.moving)
+        # (the adaptation's gate stays on the raw velocity: held for the first
+        # rest_exit_time of every move too, the estimates learn worse: nominal step_60mm
+        # 0.034 mm instead of 0.015)
         at_rest = p.extended and abs(xdot) < p.rest_velocity
         symmetric = p.symmetric
         if symmetric:
@@ -302,7 +315,7 @@ class MracController:
         else:
             friction = self.fv_hat * xdot + self.fcpos_hat * s1 + self.fcneg_hat * s2
         if p.extended:
-            self._integrate_at_rest(dt, xdot, xmd, e)
+            self._integrate_at_rest(dt, self.moving, xmd, e)
             if (self.gate_armed and self.tracker is None and abs(r - xm) <= p.adapt_error_max
                     and abs(xmd) < p.rest_velocity):
                 self.gate_armed = False   # the model has arrived on r and come to rest
@@ -323,7 +336,28 @@ class MracController:
         self.last = out
         return out
 
-    def _integrate_at_rest(self, dt: float, xdot: float, xm_dot: float, e: float) -> None:
+    def _update_moving(self, dt: float, xdot: float) -> None:
+        """Extended: whether the piston counts as moving this step.
+
+        At rest the measured velocity is sensor noise, and on a noisy axis (mains pick-up
+        through the differentiator, the velocity channel's own noise) it crosses
+        ``rest_velocity`` for a sample or two now and then. Taken as motion, each crossing
+        would release the at-rest integral and swap the friction term for a full Coulomb
+        level in the noise's direction: a kick to the held piston. So the piston counts
+        as moving once |x'| has stayed at or above ``rest_velocity`` for
+        ``rest_exit_time`` (a break-away slip lasts tens of ms; 0: from the first such
+        sample), and as at rest again at the first sample below it.
+        """
+        p = self.config
+        if abs(xdot) >= p.rest_velocity:
+            self._fast_for += dt
+            # (1 ns: the sum of dt, each rounded to the nanosecond, against the limit)
+            self.moving = self.moving or self._fast_for >= p.rest_exit_time - 1e-9
+        else:
+            self._fast_for = 0.0
+            self.moving = False
+
+    def _integrate_at_rest(self, dt: float, moving: bool, xm_dot: float, e: float) -> None:
         """Extended: integral action on e while the model and the piston are at rest.
 
         It supplies what static friction needs beyond the Coulomb feed-forward
@@ -334,10 +368,9 @@ class MracController:
         +-rest_integral_limit (anti-windup).
         """
         p = self.config
-        vr = p.rest_velocity
-        if abs(xm_dot) >= vr:
+        if abs(xm_dot) >= p.rest_velocity:
             self.integral = 0.0
-        elif abs(xdot) >= vr:
+        elif moving:
             if p.rest_integral_release:
                 # broke away: sliding friction is Coulomb, the integral's static excess would
                 # carry the piston past the target (stick-slip hunting)
