@@ -533,10 +533,11 @@ def test_the_at_rest_integral_is_released_when_the_piston_breaks_away():
 
 
 def test_a_velocity_noise_crossing_is_not_a_break_away():
-    """|x'| at or above rest_velocity for less than rest_exit_time (5 ms) leaves the at-rest
-    rules on: the integral is kept and the friction direction still comes from e; from the
-    5th sample the piston counts as moving, and below rest_velocity at rest again at once.
-    rest_exit_time 0 is the rule without it (the first such sample is a break-away)."""
+    """In a hold, |x'| at or above rest_velocity for less than rest_exit_time (5 ms) leaves
+    the at-rest rules on: the integral is kept and the friction direction still comes from
+    e; from the 5th sample the piston counts as moving, and below rest_velocity at rest
+    again at once. rest_exit_time 0 is the rule without it (the first such sample is a
+    break-away), as is any crossing while the reference moves."""
     def stuck(**over):
         c = MracController(mrac_params(fcpos_hat0=4.0, fcneg_hat0=5.0, gamma1=0.0, gamma2=0.0,
                                        gamma3=0.0, **over))
@@ -563,6 +564,10 @@ def test_a_velocity_noise_crossing_is_not_a_break_away():
     c = stuck(rest_exit_time=0.0)
     c.step(1e-3, -0.0002, -0.015, 0.0, 0.0)
     assert c.moving and c.integral == 0.0
+    # outside a hold (the reference moving, as at a sine's reversal) too
+    c = stuck()
+    c.step(1e-3, -0.0002, -0.015, 0.0, 1e-6)
+    assert c.moving
 
 
 def test_fd_dot_without_the_measured_acceleration():

@@ -295,6 +295,7 @@ class MracController:
                 r, r_dot = r_now, self.tracker.v
         if dt > 0.0 and abs(r - self._r_prev) > p.adapt_step_jump:
             self.gate_armed = True
+        r_held = dt > 0.0 and r == self._r_prev      # a hold: the reference stands still
         self._r_prev = r
         mass = p.mass
         xm, xmd = m.xm, m.xm_dot
@@ -303,7 +304,7 @@ class MracController:
         ed = xmd - xdot
         e1 = ed + p.eta * e
         if p.extended:
-            self._update_moving(dt, xdot)
+            self._update_moving(dt, xdot, xmd, r_held)
         s1, s2 = self.regressor(xdot, e, self.moving)
         # (the adaptation's gate stays on the raw velocity: held for the first
         # rest_exit_time of every move too, the estimates learn worse: nominal step_60mm
@@ -336,7 +337,7 @@ class MracController:
         self.last = out
         return out
 
-    def _update_moving(self, dt: float, xdot: float) -> None:
+    def _update_moving(self, dt: float, xdot: float, xm_dot: float, r_held: bool) -> None:
         """Extended: whether the piston counts as moving this step.
 
         At rest the measured velocity is sensor noise, and on a noisy axis (mains pick-up
@@ -346,13 +347,19 @@ class MracController:
         level in the noise's direction: a kick to the held piston. So the piston counts
         as moving once |x'| has stayed at or above ``rest_velocity`` for
         ``rest_exit_time`` (a break-away slip lasts tens of ms; 0: from the first such
-        sample), and as at rest again at the first sample below it.
+        sample), and as at rest again at the first sample below it. That is for a hold (the
+        reference standing still, the model at rest on it); otherwise motion is what the
+        model asks for, and the piston counts as moving from the first sample (at the
+        reversals of a sine the delay left the friction uncompensated: 0.89 and 0.60
+        instead of 0.54 mm on the bench plant with the model's velocity alone, then with
+        it and without the reference's condition).
         """
         p = self.config
         if abs(xdot) >= p.rest_velocity:
             self._fast_for += dt
             # (1 ns: the sum of dt, each rounded to the nanosecond, against the limit)
-            self.moving = self.moving or self._fast_for >= p.rest_exit_time - 1e-9
+            self.moving = (self.moving or not r_held or abs(xm_dot) >= p.rest_velocity
+                           or self._fast_for >= p.rest_exit_time - 1e-9)
         else:
             self._fast_for = 0.0
             self.moving = False

@@ -454,10 +454,11 @@ MRAC_PARAMS = [
        'rest (|x\'| reaches rest_velocity), the at-rest integral is released (set to zero): it '
        'held the static friction, which sliding friction no longer needs, and kept it pushing '
        'would carry the piston past the target into stick-slip hunting', ''),
-    _p('rest_exit_time', 0.005, "Extended: the piston counts as moving (the at-rest rules end: "
-       "friction direction from e, the integral, its release) once |x'| has stayed at or above "
-       'rest_velocity this long; a crossing by velocity noise lasts a sample or two, a '
-       'break-away slip tens of ms (0: from the first such sample)', 's', lo=0.0, hi=1.0),
+    _p('rest_exit_time', 0.005, "Extended, in a hold (r standing still, the model at rest): the "
+       "piston counts as moving (the at-rest rules end: friction direction from e, the "
+       "integral, its release) once |x'| has stayed at or above rest_velocity this long; a "
+       'crossing by velocity noise lasts a sample or two, a break-away slip tens of ms (0: '
+       'from the first such sample, as always outside a hold)', 's', lo=0.0, hi=1.0),
     _p('fd_dot_acceleration', True, "Extended: the rate of the desired force (fd_dot, the force "
        "law's feed-forward) carries the measured acceleration (M kv x'' and F_v^ x''), as the "
        "derivative of Eq. 20 does; false: the reference model's terms only, so the force law "
