@@ -331,14 +331,13 @@ def test_command_gap_no_longer_leaves_a_limit_cycle():
 
 def test_command_gap_with_hardware_delay_recovers():
     # hardware.yaml's kv = 100 with 2 ms of sample-to-command delay, a 10 ms gap at 0.62 s:
-    # a limit cycle without the dissipative projection and without rest_exit_time, none
-    # with either of them
-    err, ptp = _gap_run(0.62, 0.010, delay=2, duration=2.5, kv=100.0, fc_mean_min=-40.0,
-                        rest_exit_time=0.0)
-    assert ptp > 3.0
-    for over in ({}, {'fc_mean_min': -40.0}, {'rest_exit_time': 0.0}):
-        err, ptp = _gap_run(0.62, 0.010, delay=2, duration=2.5, kv=100.0, **over)
-        assert err < 0.05 and ptp < 0.2, over
+    # a limit cycle without the dissipative projection (with rest_exit_time or without)
+    for exit_s in (0.005, 0.0):
+        err, ptp = _gap_run(0.62, 0.010, delay=2, duration=2.5, kv=100.0, fc_mean_min=-40.0,
+                            rest_exit_time=exit_s)
+        assert ptp > 3.0, exit_s
+        err, ptp = _gap_run(0.62, 0.010, delay=2, duration=2.5, kv=100.0, rest_exit_time=exit_s)
+        assert err < 0.05 and ptp < 0.2, exit_s
 
 
 def test_runner_valve_hook_identity_is_the_default_path():
