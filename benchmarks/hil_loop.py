@@ -126,9 +126,11 @@ def one_run(args, env, folder, k):
         emu_cmd += ['--priority', str(args.emulator_priority)]
     procs = [subprocess.Popen(emu_cmd, env=env, stdout=logs['emulator'], stderr=subprocess.STDOUT)]
     probe_path = os.path.join(folder, f'run{k}_probe.log')
-    probe = (subprocess.Popen([sys.executable, '-c', PROBE_CODE, repr(PROBE_GAP_S)],
-                              stdout=open(probe_path, 'w'), stderr=subprocess.STDOUT)
-             if args.probe else None)
+    probe = None
+    if args.probe:
+        with open(probe_path, 'w') as probe_out:     # the child keeps its own descriptor
+            probe = subprocess.Popen([sys.executable, '-c', PROBE_CODE, repr(PROBE_GAP_S)],
+                                     stdout=probe_out, stderr=subprocess.STDOUT)
     chrt = ['chrt', '-f', str(args.priority)] if args.priority else []
     try:
         time.sleep(3.0)                       # the device streams before the loop takes over
