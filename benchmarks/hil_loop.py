@@ -75,25 +75,21 @@ def _pneumrac():
     return [sys.executable, '-m', 'pneumrac_ros.cli'] if exe[0] == sys.executable else exe
 
 
-def _emulator_events(path):
-    events = []
+def _log_matches(path, pattern):
+    """The matches of ``pattern`` at the start of the lines of the log file ``path``."""
     with open(path, encoding='utf-8') as f:
-        for line in f:
-            m = re.match(r'event mono=([0-9.]+) t=([0-9.]+) (\w+)', line)
-            if m:
-                events.append((float(m.group(1)), float(m.group(2)), m.group(3)))
-    return events
+        return [m for m in map(re.compile(pattern).match, f) if m]
+
+
+def _emulator_events(path):
+    return [(float(m.group(1)), float(m.group(2)), m.group(3))
+            for m in _log_matches(path, r'event mono=([0-9.]+) t=([0-9.]+) (\w+)')]
 
 
 def _probe_gaps(path):
     """[(end, length)] of the probe's late wake-ups, monotonic s."""
-    gaps = []
-    with open(path, encoding='utf-8') as f:
-        for line in f:
-            m = re.match(r'gap end=([0-9.]+) ms=([0-9.]+)', line)
-            if m:
-                gaps.append((float(m.group(1)), float(m.group(2)) * 1e-3))
-    return gaps
+    return [(float(m.group(1)), float(m.group(2)) * 1e-3)
+            for m in _log_matches(path, r'gap end=([0-9.]+) ms=([0-9.]+)')]
 
 
 def _fault_times(loop_log, wall_to_mono):

@@ -10,6 +10,7 @@
   down after the test; create nodes with ``Node(..., context=ros_context)``.
 """
 
+import importlib.util
 import itertools
 import os
 import shutil
@@ -80,3 +81,12 @@ def ros_domain(monkeypatch):
 def ros_context(ros_domain):
     """An isolated, initialised rclpy Context on this test's domain."""
     yield from context_on(ros_domain)
+
+
+def benchmark_module(name):
+    """benchmarks/NAME.py imported as a module (the scripts are not a package)."""
+    path = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'benchmarks', name + '.py')
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

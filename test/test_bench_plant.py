@@ -1,22 +1,13 @@
 """benchmarks/bench_plant.py: the bench plant over noise seeds (its plumbing; the figures are
 in the README)."""
 
-import importlib.util
 import math
-import os
 
-ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-
-
-def _module():
-    spec = importlib.util.spec_from_file_location('bench_plant', os.path.join(ROOT, 'benchmarks', 'bench_plant.py'))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from conftest import benchmark_module
 
 
 def test_each_scenario_runs_once_per_noise_seed_and_the_seed_matters():
-    B = _module()
+    B = benchmark_module('bench_plant')
     table = B.run(2, jobs=1)
     assert list(table) == [s for s, _key in B.ROWS]
     for scenario, rows in table.items():

@@ -1,25 +1,17 @@
 """benchmarks/hil_loop.py's stall probe: it runs, and a fault is put down to the machine only
 when a stall of the machine overlaps the moments before it."""
 
-import importlib.util
 import os
 import signal
 import subprocess
 import sys
 import time
 
-ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
-
-
-def _hil_module():
-    spec = importlib.util.spec_from_file_location('hil_loop', os.path.join(ROOT, 'benchmarks', 'hil_loop.py'))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from conftest import benchmark_module
 
 
 def test_the_probe_reports_a_stall_it_was_put_through(tmp_path):
-    H = _hil_module()
+    H = benchmark_module('hil_loop')
     out = tmp_path / 'probe.log'
     with open(out, 'w') as f:
         probe = subprocess.Popen([sys.executable, '-c', H.PROBE_CODE, '0.02'], stdout=f)
@@ -37,7 +29,7 @@ def test_the_probe_reports_a_stall_it_was_put_through(tmp_path):
 
 
 def test_a_fault_counts_as_the_machines_only_within_its_window():
-    H = _hil_module()
+    H = benchmark_module('hil_loop')
     log = ('[WARN] [1000.000000] [hardware_bridge]: safe state: waiting for valve commands\n'
            '[ERROR] [1010.500000] [hardware_bridge]: FAULT command_timeout: no valve command for 0.136 s\n'
            '[ERROR] [1020.000000] [hardware_bridge]: FAULT internal_error: the safety loop stalled\n')

@@ -1,9 +1,7 @@
 """The robustness study's plumbing (benchmarks/robustness.py) and its tolerance table
 (pneumrac_ros.experiments.tolerances): a few short draws, not the study itself."""
 
-import importlib.util
 import json
-import os
 
 import numpy as np
 import pytest
@@ -12,15 +10,11 @@ from pneumrac_ros.core import params as P
 from pneumrac_ros.experiments import tolerances as T
 from pneumrac_ros.experiments.sweep import apply_overrides
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+from conftest import benchmark_module
 
 
 def _study_module():
-    spec = importlib.util.spec_from_file_location(
-        'robustness', os.path.join(ROOT, 'benchmarks', 'robustness.py'))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark_module('robustness')
 
 
 def test_draws_are_reproducible_valid_and_within_the_table():
