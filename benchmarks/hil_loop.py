@@ -75,21 +75,27 @@ def _pneumrac():
     return [sys.executable, '-m', 'pneumrac_ros.cli'] if exe[0] == sys.executable else exe
 
 
-def _log_matches(path, pattern):
-    """The matches of ``pattern`` at the start of the lines of the log file ``path``."""
-    with open(path, encoding='utf-8') as f:
-        return [m for m in map(re.compile(pattern).match, f) if m]
+def _log_matches(text, pattern):
+    """The matches of ``pattern`` at the start of the lines of a log's ``text``."""
+    return [m for m in map(re.compile(pattern).match, text.splitlines()) if m]
 
 
-def _emulator_events(path):
+def _emulator_events(text):
+    """[(monotonic s, device t, name)] of the emulator's event lines."""
     return [(float(m.group(1)), float(m.group(2)), m.group(3))
-            for m in _log_matches(path, r'event mono=([0-9.]+) t=([0-9.]+) (\w+)')]
+            for m in _log_matches(text, r'event mono=([0-9.]+) t=([0-9.]+) (\w+)')]
 
 
-def _probe_gaps(path):
+def _emulator_overruns(text):
+    """[(end, length)] of the emulator's overruns (it fell behind its own clock), monotonic s."""
+    return [(float(m.group(1)), float(m.group(2)))
+            for m in _log_matches(text, r'event mono=([0-9.]+) t=[0-9.]+ overrun late=([0-9.]+)')]
+
+
+def _probe_gaps(text):
     """[(end, length)] of the probe's late wake-ups, monotonic s."""
     return [(float(m.group(1)), float(m.group(2)) * 1e-3)
-            for m in _log_matches(path, r'gap end=([0-9.]+) ms=([0-9.]+)')]
+            for m in _log_matches(text, r'gap end=([0-9.]+) ms=([0-9.]+)')]
 
 
 def _fault_times(loop_log, wall_to_mono):
@@ -185,10 +191,11 @@ def one_run(args, env, folder, k):
     # stalls of the machine: the probe's, and the emulator's own overruns (a device on its
     # own hardware would not have them); the bridge's faults, and which of them fell in one
     wall_to_mono = time.time() - time.monotonic()
-    probe_gaps = _probe_gaps(probe_path) if args.probe else []
-    emu_late = []
-    for m in re.finditer(r'event mono=([0-9.]+) t=[0-9.]+ overrun late=([0-9.]+)', emu_log):
-        emu_late.append((float(m.group(1)), float(m.group(2))))
+    probe_gaps = []
+    if args.probe:
+        with open(probe_path, encoding='utf-8') as f:
+            probe_gaps = _probe_gaps(f.read())
+    emu_late = _emulator_overruns(emu_log)
     machine = [g for g in probe_gaps + emu_late if g[1] >= MACHINE_STALL_S]
     fault_events = _fault_times(loop_log, wall_to_mono)
     machine_faults = [name for t, name in fault_events if _machine_stall(t, machine) > 0.0]
@@ -204,8 +211,7 @@ def one_run(args, env, folder, k):
         sse, metrics = None, {'error': str(exc)}
     freeze_s = None
     if frozen_at is not None:
-        emu_path = os.path.join(folder, f'run{k}_emulator.log')
-        safe = [e for e in _emulator_events(emu_path) if e[2] == 'safe_on' and e[0] >= frozen_at]
+        safe = [e for e in _emulator_events(emu_log) if e[2] == 'safe_on' and e[0] >= frozen_at]
         freeze_s = safe[0][0] - frozen_at if safe else None
     return dict(sse=sse, faults=faults, p50=p50, p99=p99, freeze_s=freeze_s,
                 machine_faults=machine_faults, probe_gaps=len(probe_gaps), probe_max=probe_max,

@@ -39,10 +39,12 @@ SCENARIOS = ('step_60mm', 'sine_1hz')
 
 def run_study(n=50, seed=1, jobs=None, controllers=None, durations=None, log=print):
     """The study as a dict: ``draws`` (one entry a plant: overrides, and per scenario its
-    status and metrics), ``targets`` (the fraction that meets each), ``statuses``."""
+    status and metrics), ``targets`` (the fraction that meets each), ``statuses``.
+    ``controllers``: params files over paper.yaml and the scenario (default: the package's
+    config/hardware.yaml, not one relative to the working folder; () for none)."""
+    from pneumrac_ros.core import params as core_params
     from pneumrac_ros.experiments import tolerances as T
     from pneumrac_ros.experiments.sweep import sweep
-    from pneumrac_ros.core import params as core_params
     if controllers is None:
         controllers = (core_params.config_path('hardware.yaml'),)
     durations = durations or {}
@@ -134,17 +136,10 @@ def main(argv=None):
     ap.add_argument('--duration-sine', type=positive_float, metavar='S',
                     help='sine_1hz duration (default: the scenario\'s, 10 s)')
     args = ap.parse_args(argv)
-    from pneumrac_ros.core import params as core_params
-    if args.controllers is None:
-        # the package's file, not one relative to where the study is started from
-        controllers = [core_params.config_path('hardware.yaml')]
-    elif args.controllers == ['none']:
-        controllers = []
-    else:
-        controllers = args.controllers
-        missing = [f for f in controllers if not os.path.isfile(f)]
-        if missing:
-            ap.error(f'--controllers: no such file: {", ".join(missing)}')
+    controllers = [] if args.controllers == ['none'] else args.controllers
+    missing = [f for f in controllers or () if not os.path.isfile(f)]
+    if missing:
+        ap.error(f'--controllers: no such file: {", ".join(missing)}')
     t0 = time.perf_counter()
     study = run_study(args.n, args.seed, args.jobs, controllers,
                       {'step_60mm': args.duration_step, 'sine_1hz': args.duration_sine})

@@ -545,7 +545,6 @@ def test_a_velocity_noise_crossing_is_not_a_break_away():
             c.step(1e-3, -0.0002, 0.0, 0.0, 0.0)
         return c
     c = stuck()
-    wound = c.integral
     at_rest = c.step(1e-3, -0.0002, 0.0, 0.0, 0.0).fd
     wound = c.integral
     for _ in range(4):                              # 4 ms of noise at -15 mm/s: not motion

@@ -24,7 +24,7 @@ def test_the_probe_reports_a_stall_it_was_put_through(tmp_path):
         finally:
             probe.terminate()
             probe.wait()
-    gaps = H._probe_gaps(str(out))
+    gaps = H._probe_gaps(out.read_text())
     assert any(length >= 0.3 for _end, length in gaps), gaps
 
 
@@ -42,3 +42,14 @@ def test_a_fault_counts_as_the_machines_only_within_its_window():
     # one that ended after the window, but began inside it, counts too
     assert H._machine_stall(30.0, [(30.2, 0.2)]) == 0.2
     assert H._machine_stall(30.0, [(29.5, 0.1)]) == 0.0
+
+
+def test_the_emulators_event_lines_and_overruns_are_read():
+    H = benchmark_module('hil_loop')
+    log = ('event mono=100.5 t=0.000000 start bind=127.0.0.1:1 bridge=127.0.0.1:2 rate=1000\n'
+           'event mono=105.0 t=4.500000 overrun late=0.0866\n'
+           'emulate-device: 24744 steps; 2 overruns\n'
+           'event mono=105.1 t=4.600000 safe_on reason=host_safe_flag\n')
+    assert H._emulator_events(log) == [(100.5, 0.0, 'start'), (105.0, 4.5, 'overrun'),
+                                       (105.1, 4.6, 'safe_on')]
+    assert H._emulator_overruns(log) == [(105.0, 0.0866)]

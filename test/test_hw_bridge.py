@@ -788,7 +788,7 @@ def test_realtime_udp_loop_reaches_the_steady_state_error(hil):
         stalled = 'sensor_timeout' in fault or 'stalled for' in fault
     if not (state[:, 1].max() > 0.029 and state[:, 1].min() < -0.029):
         failures.append('the axis did not reach both levels')
-    if stalled and failures:
+    if stalled:                  # (the fault is one of the failures)
         pytest.skip('the machine stalled (a watchdog fault), the loop could not be judged: '
                     + '; '.join(failures) + f'; {report}')
     _realtime_verdict(busy, failures, report)
