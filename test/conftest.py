@@ -90,3 +90,23 @@ def benchmark_module(name):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+#: The bridge's faults that a stall of the whole machine raises (no sensor frame, its own
+#: safety thread not run, no valve command, for longer than their watchdogs): on a virtual
+#: machine that stalls 50-160 ms now and then (README, "On a real axis"), a realtime test's
+#: run can then not be judged. Its watchdogs have tests of their own.
+STALL_FAULTS = ('sensor_timeout', 'command_timeout', 'the safety loop stalled for')
+
+
+def only_stall_faults(text):
+    """True when ``text`` (a log or a diagnostic message) names bridge faults, and each of
+    them is one a stall of the machine raises."""
+    faults = [line for line in text.splitlines() if 'FAULT' in line]
+    return (bool(faults) and all(any(f in line for f in STALL_FAULTS) for line in faults)
+            and not any(f in line for line in faults for f in OTHER_FAULTS))
+
+
+#: The bridge's other faults: never a stall's.
+OTHER_FAULTS = ('position_limit', 'pressure_limit', 'sensor_range', 'second_source',
+                'device_restart')

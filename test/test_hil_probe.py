@@ -7,7 +7,7 @@ import subprocess
 import sys
 import time
 
-from conftest import benchmark_module
+from conftest import benchmark_module, only_stall_faults
 
 
 def test_the_probe_reports_a_stall_it_was_put_through(tmp_path):
@@ -53,3 +53,14 @@ def test_the_emulators_event_lines_and_overruns_are_read():
     assert H._emulator_events(log) == [(100.5, 0.0, 'start'), (105.0, 4.5, 'overrun'),
                                        (105.1, 4.6, 'safe_on')]
     assert H._emulator_overruns(log) == [(105.0, 0.0866)]
+
+
+def test_only_stall_faults_tells_a_stall_from_any_other_fault():
+    stall = ('[ERROR] [1.0] [hardware_bridge]: FAULT internal_error: the safety loop stalled for 0.113 s\n'
+             '[ERROR] [1.0] [hardware_bridge]: FAULT sensor_timeout: no sensor frame for 0.113 s\n'
+             '[ERROR] [1.0] [hardware_bridge]: FAULT command_timeout: no valve command for 0.112 s\n')
+    assert only_stall_faults(stall)
+    assert only_stall_faults('FAULT, safe state until ~/clear_fault: sensor_timeout: no sensor frame')
+    assert not only_stall_faults('[INFO] [1.0] [hardware_bridge]: running')           # no fault
+    assert not only_stall_faults(stall + 'FAULT position_limit: x = 45.7 mm above soft_position_max')
+    assert not only_stall_faults('FAULT internal_error: the monitor process is gone')

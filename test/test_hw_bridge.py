@@ -63,6 +63,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
+from conftest import only_stall_faults  # noqa: E402
 from pneumrac_ros import contract as c  # noqa: E402
 from pneumrac_ros.analysis import compute_metrics  # noqa: E402
 from pneumrac_ros.core import params as P  # noqa: E402
@@ -781,11 +782,7 @@ def test_realtime_udp_loop_reaches_the_steady_state_error(hil):
     if counters.get('faults_raised') != 0.0:
         fault = probe.last_diag()[2]
         failures.append(f'the bridge raised a fault: {fault}')
-        # a watchdog that saw no frame, or its own thread not run, for over 50 ms: on a
-        # virtual machine the whole machine stalls so now and then (README, "On a real
-        # axis": the emulator and a probe process stall with it); the watchdogs have tests
-        # of their own, this test is about the steady-state error
-        stalled = 'sensor_timeout' in fault or 'stalled for' in fault
+        stalled = only_stall_faults(fault)   # (this test is about the steady-state error)
     if not (state[:, 1].max() > 0.029 and state[:, 1].min() < -0.029):
         failures.append('the axis did not reach both levels')
     if stalled:                  # (the fault is one of the failures)
