@@ -392,7 +392,11 @@ class Probe(Node):
         self.create_subscription(Float64MultiArray, '/hardware_bridge/diagnostics', self._on_counters,
                                  latched)
         # made when the probe first stands in for the controllers: an idle second publisher
-        # of valve commands is one the bridge reports (one source per topic)
+        # of valve commands is one the bridge reports (one source per topic). It is a node
+        # named force_controller, as the controller it stands in for: after a test kills the
+        # force controller, its ghost stays in the graph until its lease ends (20 s), and the
+        # bridge takes one name twice for a restarted controller, two names for a fault.
+        self.stand_in = None
         self.pub_valve = None
         self.clear_client = self.create_client(Trigger, '/hardware_bridge/clear_fault')
         self.param_client = self.create_client(SetParameters, '/hardware_bridge/set_parameters')
@@ -438,7 +442,8 @@ class Probe(Node):
         msg.layout.dim = [MultiArrayDimension(label=c.label(c.VALVE_CMD), size=3, stride=3)]
         msg.data = [t, 0.0, float(self.commanding)]
         if self.pub_valve is None:
-            self.pub_valve = self.create_publisher(Float64MultiArray, c.relative(c.VALVE_CMD), 10)
+            self.stand_in = Node('force_controller', context=self.context)
+            self.pub_valve = self.stand_in.create_publisher(Float64MultiArray, c.relative(c.VALVE_CMD), 10)
         self.pub_valve.publish(msg)
 
     def array(self, topic):
@@ -521,6 +526,8 @@ class Graph:
                 self.executor.spin_once(timeout_sec=0.05)
         finally:
             self.executor.shutdown()
+            if self.probe.stand_in is not None:
+                self.probe.stand_in.destroy_node()
             self.probe.destroy_node()
             self.context.try_shutdown()
 
@@ -870,8 +877,7 @@ def test_emulator_stop_stops_the_state_and_commands_the_safe_state(hil):
     commands = [(t, f) for t, f in frames if isinstance(f, CommandFrame)]
     first_safe = next((t for t, f in commands if f.safe), None)
     # (the first ERROR after t0 that names the sensor timeout: a fault latched at about t0
-    # for another reason, such as the second source a killed controller's ghost makes
-    # with the probe until its lease ends, may be reported just before it)
+    # for another reason may be reported just before it)
     diag = probe.first_diag_after(t0, lambda d: d[1] == DiagnosticStatus.ERROR
                                   and 'sensor_timeout' in d[2])
     print(f'\nemulator killed: last state {last_state - t0:+.3f} s, port taken after {bound - t0:.3f} s, '

@@ -276,6 +276,12 @@ def record_lockstep(tmp_path, run_s, recorders, during=None):
         for key, params in recorders.items():
             params = dict(params)
             params.setdefault('path', str(tmp_path / key))
+            # the recorder's wait for the loop (5 s by default) counts from its own start;
+            # a loaded machine (a full test run: seven processes starting on two cores) can
+            # take longer to bring the loop up, and a recorder that gave up would subscribe
+            # to the state, let the plant start, and match the controllers' topics mid-run
+            # (seen in CI: a killed recorder's valve commands began 1.2 s into the run)
+            params.setdefault('wait_for_loop_s', TIMEOUT_S)
             proc = start_tool('bag_recorder', params, log_dir, ['-r', f'__node:=rec_{key}'])
             proc.ros_name = f'rec_{key}'
             rec[key] = (Path(params['path']), proc)
@@ -438,7 +444,9 @@ def test_sigkill_then_repair_keeps_all_but_the_last_second(run, key, capsys):
                                   if v[0] >= first_t)
         missing = old - got
         assert not missing, (f'{topic}: {sum(missing.values())} of {sum(old.values())} messages '
-                             f'older than 1 s before the kill are not in the repaired bag')
+                             f'older than 1 s before the kill are not in the repaired bag: sample '
+                             f'times {sorted(v[0] for v in missing.elements())[:10]}; the bag\'s '
+                             f'first {data.arrays[topic][:5, 0].tolist()}')
         # and nothing in the bag that was not sent
         assert not got - collections.Counter(listener.values(topic)), topic
         assert data.labels[topic] == c.FIELDS[topic]
