@@ -53,24 +53,32 @@ class Driver(Node):
                                  lambda m: self.mstates.setdefault(m.data[0], tuple(m.data)),
                                  io.STATE_QOS)
 
-    def step(self, executor, t, x, xdot, r):
-        """One step through the node in its own process. Like the lockstep plant, the driver
-        re-offers the step while it waits (the node answers a repeated stamp from its cache,
-        so this changes nothing): the first sample can be published before the node's
-        writer has matched the driver's reader (matching is per side, and a loaded machine
-        can take a moment), and a volatile writer does not resend it then."""
+    def step(self, executor, t, x, xdot, r, want_state=False):
+        """One step through the node in its own process: (force command, MRAC state or None).
+
+        Like the lockstep plant, the driver re-offers the step while it waits (the node
+        answers a repeated stamp with its cached force command, so this changes nothing):
+        the first sample can be published before the node's writer has matched the
+        driver's reader (matching is per side, and a loaded machine can take a moment),
+        and a volatile writer does not resend it then. The node does not re-publish its
+        MRAC state for a repeat (a recorder would hold it twice), so that one is waited
+        for only where the caller needs it (``want_state``): a full run once waited in
+        vain for the state of t = 0."""
         self.msg_state.data = [t, x, xdot, 0.0, 3.0e5, 3.0e5]
         self.msg_ref.data = [t, r] + [0.0] * (len(c.FIELDS[c.REFERENCE]) - 2)
         end = time.monotonic() + TIMEOUT_S
-        while not (t in self.cmds and t in self.mstates):
+
+        def done():
+            return t in self.cmds and (t in self.mstates or not want_state)
+        while not done():
             assert time.monotonic() < end, f'timed out after {TIMEOUT_S:g} s waiting for the MRAC ' \
                                            f'output of t = {t}'
             self.pub_ref.publish(self.msg_ref)
             self.pub_state.publish(self.msg_state)
             resend = time.monotonic() + REOFFER_S
-            while time.monotonic() < resend and not (t in self.cmds and t in self.mstates):
+            while time.monotonic() < resend and not done():
                 executor.spin_once(timeout_sec=0.02)
-        return self.cmds[t], self.mstates[t]
+        return self.cmds[t], self.mstates.get(t)
 
 
 def call(executor, future):
@@ -117,9 +125,9 @@ def test_mrac_gains_set_live_act_on_the_next_step(graph, tmp_path):
         # 1 mm below a fixed target, moving (the extended variant does not adapt at rest)
         steps = [(k * dt, -0.001, 0.01, 0.0) for k in range(8)]
 
-        def step(k):
+        def step(k, want_state=False):
             t, x, xdot, r = steps[k]
-            cmd, mstate = driver.step(executor, t, x, xdot, r)
+            cmd, mstate = driver.step(executor, t, x, xdot, r, want_state)
             expect = model.step(0.0 if k == 0 else dt, x, xdot, 0.0, r, 0.0)
             return cmd, mstate, expect
 
@@ -154,7 +162,7 @@ def test_mrac_gains_set_live_act_on_the_next_step(graph, tmp_path):
         assert cmd[1] == pytest.approx(expect.fd, rel=1e-12, abs=1e-12)
 
         # reset_estimates: the estimates go back to fv_hat0, fcpos_hat0, fcneg_hat0 (0 here)
-        _, mstate, expect = step(5)
+        _, mstate, expect = step(5, want_state=True)
         fields = c.FIELDS[c.MRAC_STATE]
         before = [mstate[fields.index(n)] for n in ('fv_hat', 'fcpos_hat', 'fcneg_hat')]
         assert any(v != 0.0 for v in before), 'the estimates did not adapt: no test of the reset'
@@ -162,7 +170,7 @@ def test_mrac_gains_set_live_act_on_the_next_step(graph, tmp_path):
         assert trigger.wait_for_service(timeout_sec=TIMEOUT_S)
         reply = call(executor, trigger.call_async(Trigger.Request()))
         assert reply.success and 'fv_hat0' in reply.message
-        _, mstate, _ = step(6)
+        _, mstate, _ = step(6, want_state=True)
         after = [mstate[fields.index(n)] for n in ('fv_hat', 'fcpos_hat', 'fcneg_hat')]
         assert after == [0.0, 0.0, 0.0]
     finally:
