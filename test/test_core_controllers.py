@@ -257,8 +257,8 @@ def test_mrac_dt_rules_and_non_finite_input():
 def test_oscillation_about_a_model_at_rest_drives_both_coulomb_estimates_down():
     """The mechanism: with the model at rest e' = -x', so Eq. 36 integrates
     sat1 e1 ~ -|x'| and sat2 e1 ~ +|x'|: both estimates fall, whichever way the
-    piston swings. fc_mean_min (default 0) keeps their mean, the dissipative part, at
-    or above 0."""
+    piston swings. fc_mean_min (default 2 N) keeps their mean, the dissipative part, at
+    or above it."""
     def swing(**over):
         c = MracController(mrac_params(fcpos_hat0=3.0, fcneg_hat0=3.0, gamma2=2000.0,
                                        gamma3=2000.0, **over))  # paper.yaml's gains
@@ -271,7 +271,7 @@ def test_oscillation_about_a_model_at_rest_drives_both_coulomb_estimates_down():
     off = swing(fc_mean_min=-40.0)
     assert off.fcpos_hat < -10.0 and off.fcneg_hat < -10.0
     on = swing()
-    assert 0.5 * (on.fcpos_hat + on.fcneg_hat) >= -1e-12
+    assert 0.5 * (on.fcpos_hat + on.fcneg_hat) >= 2.0 - 1e-12
     assert on.fcpos_hat < 3.0 and on.fcneg_hat < 3.0
 
 
@@ -283,7 +283,9 @@ def test_mean_coulomb_projection_keeps_the_offset():
         c.model.xm_dot = 0.05
         c.step(1e-3, -0.0005, 0.05, 0.0, 0.0)  # moving, adapting (gains 0: only projection acts)
         return c.fcpos_hat, c.fcneg_hat
-    assert_allclose(after_one_step(-8.0, -40.0), (16.0, -16.0))          # mean 0, offset 32 N kept
+    assert_allclose(after_one_step(-8.0, -40.0), (18.0, -14.0))          # mean 2 N, offset 32 N kept
+    assert_allclose(after_one_step(-8.0, -40.0, fc_mean_min=0.0), (16.0, -16.0))
+    assert_allclose(after_one_step(0.0, 0.0), (2.0, 2.0))        # the start: no friction learnt yet
     assert_allclose(after_one_step(-8.0, -40.0, fc_mean_min=1.0), (17.0, -15.0))
     assert after_one_step(-8.0, -40.0, fc_mean_min=-40.0) == (-8.0, -40.0)  # off
     assert after_one_step(-2.9, 11.2) == (-2.9, 11.2)    # the paper's payload estimates: untouched
@@ -294,6 +296,17 @@ def test_mean_coulomb_projection_keeps_the_offset():
     assert c.fcpos_hat == -5.0                         # the symmetric ablation is left to fc_min
     with pytest.raises(P.ParameterError):
         P.validate('mrac_controller', dict(P.defaults('mrac_controller'), fc_mean_min=50.0))
+
+
+def test_the_mean_coulomb_floor_is_below_every_plants_friction():
+    """The default floor may ask for no more Coulomb friction than a real cylinder has: not
+    above either level of paper.yaml's plant, nor above the tolerance table's lowest."""
+    from pneumrac_ros.experiments.tolerances import TOLERANCES
+    floor = P.defaults('mrac_controller')['fc_mean_min']
+    plant = P.load_params([P.config_path('paper.yaml')])['plant_sim']
+    assert 0.0 < floor <= min(plant['coulomb_pos'], plant['coulomb_neg'])
+    lowest = {t.name: t.lo for t in TOLERANCES if t.name in ('coulomb_pos', 'coulomb_neg')}
+    assert len(lowest) == 2 and floor <= min(lowest.values())
 
 
 def _gap_run(gap_start, gap_s, delay=0, duration=4.5, **mrac):
@@ -585,12 +598,12 @@ def test_dissipative_projection_is_gamma_weighted():
                                    fcneg_hat0=-40.0))
     c.fcpos_hat, c.fcneg_hat = -8.0, -40.0
     c._project_dissipative()
-    assert_allclose(0.5 * (c.fcpos_hat + c.fcneg_hat), 0.0, atol=1e-12)
+    assert_allclose(0.5 * (c.fcpos_hat + c.fcneg_hat), 2.0, atol=1e-12)   # the default floor
     assert_allclose((c.fcpos_hat + 8.0) / (c.fcneg_hat + 40.0), 3.0)
     c = MracController(mrac_params(gamma2=2000.0, gamma3=2000.0))
     c.fcpos_hat, c.fcneg_hat = -8.0, -40.0
     c._project_dissipative()
-    assert (c.fcpos_hat, c.fcneg_hat) == (16.0, -16.0)   # equal gains: the offset kept exactly
+    assert (c.fcpos_hat, c.fcneg_hat) == (18.0, -14.0)   # equal gains: the offset kept exactly
 
 
 def test_a_take_over_arms_the_step_gate_until_the_model_rests_on_r():

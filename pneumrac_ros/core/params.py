@@ -406,8 +406,11 @@ MRAC_PARAMS = [
     _p('fc_min', -40.0, 'Extended: lower bound of the Coulomb estimates (negative values carry '
        'an unmodelled gravity offset, section 5.3)', 'N'),
     _p('fc_max', 40.0, 'Extended: upper bound of the Coulomb estimates', 'N'),
-    _p('fc_mean_min', 0.0, 'Extended: lower bound of the mean (F_cpos^ + F_cneg^)/2 of the Coulomb '
-       'estimates, the friction that opposes motion both ways; projected in the metric of Eq. 30 '
+    _p('fc_mean_min', 2.0, 'Extended: lower bound of the mean (F_cpos^ + F_cneg^)/2 of the Coulomb '
+       'estimates, the friction that opposes motion both ways (2 N: below the seal friction of any '
+       'plant of the tolerance table, whose lowest level is 2 N, and of paper.yaml\'s 3.6 / 3.0 N; '
+       'the estimates start from 0 and, until they have learnt, a floor keeps the friction '
+       'feed-forward from vanishing in the first holds); projected in the metric of Eq. 30 '
        '(F_cpos^ moves by 2 d gamma2/(gamma2 + gamma3), F_cneg^ by 2 d gamma3/(gamma2 + gamma3)), '
        'so with gamma2 = gamma3 both shift equally and the offset F_cpos^ - F_cneg^ stays. A negative '
        'mean is a relay pushing along the velocity that sustains a limit cycle '
