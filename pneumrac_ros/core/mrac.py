@@ -22,9 +22,12 @@ Variants (parameter ``variant``):
 - ``extended`` (default) adds, each switchable:
   * the at-rest remedy: when |x'| < ``rest_velocity`` (above the velocity noise), the
     friction direction in H (and so in Eq. 20 and Eq. 36) is taken from the error, as a
-    smooth sign sat(e / ``rest_error``), instead of from the noise-dominated velocity: at
+    smooth sign s = sat(e / ``rest_error``), instead of from the noise-dominated velocity: at
     rest the static friction of the plant opposes the net applied force, whose direction
-    is that of e. With ``adapt_at_rest`` (off by default) the Coulomb estimate of that
+    is that of e. With ``rest_friction_offset`` (on) the term runs between the force that
+    starts a move each way, F_cpos^ (1 + s)/2 - F_cneg^ (1 - s)/2: at e = 0 it is the
+    estimates' common offset (F_cpos^ - F_cneg^)/2, which is what an unmodelled load
+    does to them (off: F_cpos^ max(s, 0) + F_cneg^ min(s, 0), zero at e = 0). With ``adapt_at_rest`` (off by default) the Coulomb estimate of that
     direction also keeps adapting at rest. Integral action on e while the model and the
     piston are at rest (``rest_integral_gain``, on by default, clamped to
     ``rest_integral_limit``, restarted at every new move) supplies the Stribeck excess and
@@ -109,6 +112,7 @@ class MracParams:
     adapt_error_max: float
     rest_velocity: float
     rest_error: float
+    rest_friction_offset: bool
     adapt_at_rest: bool
     rest_integral_gain: float
     rest_integral_reset: bool
@@ -248,6 +252,10 @@ class MracController:
             moving = abs(xdot) >= p.rest_velocity
         if p.extended and not moving:
             s = sat(e / p.rest_error)
+            if p.rest_friction_offset:
+                # between the force that starts a move each way: at e = 0 the estimates'
+                # common offset (F_cpos^ - F_cneg^)/2, e.g. an unmodelled load's weight
+                return 0.5 * (1.0 + s), -0.5 * (1.0 - s)
             return max(s, 0.0), min(s, 0.0)
         return (1.0 if xdot > 0.0 else 0.0), (-1.0 if xdot < 0.0 else 0.0)
 
