@@ -368,9 +368,9 @@ def test_runner_valve_hook_identity_is_the_default_path():
 def test_take_over_first_command_holds_the_axis_where_it_is():
     """Started against an axis at rest 25 mm from the reference: e = 0, no model
     acceleration, no friction push: the first desired force is the one that holds the
-    axis against gravity and the load the estimates have learnt (their common offset,
-    (F_cpos^ - F_cneg^)/2), and the learnt estimates are kept."""
-    for offset, load in ((True, 0.5 * (5.5 - 2.5)), (False, 0.0)):
+    axis against gravity (with rest_friction_offset, and the load the estimates have
+    learnt: their common offset (F_cpos^ - F_cneg^)/2), and the learnt estimates are kept."""
+    for offset, load in ((False, 0.0), (True, 0.5 * (5.5 - 2.5))):
         c = MracController(mrac_params(fcpos_hat0=4.0, fcneg_hat0=3.0, rest_friction_offset=offset))
         c.fcpos_hat, c.fcneg_hat = 5.5, 2.5            # learnt before
         c.take_over()
@@ -465,16 +465,18 @@ def test_regressor_is_eq3_and_eq4_in_motion_and_the_error_direction_at_rest():
     assert paper.regressor(0.1, 0.0) == (1.0, 0.0)
     assert paper.regressor(-0.1, 0.0) == (0.0, -1.0)
     assert paper.regressor(0.0, 0.001) == (0.0, 0.0)       # at rest the paper's law has none
-    ext = MracController(mrac_params())                    # rest_velocity 0.01, rest_error 2e-4
-    assert ext.regressor(0.0, 0.001) == (1.0, 0.0)         # beyond rest_error: F_cpos^
-    assert ext.regressor(0.005, -0.00025) == (0.0, -1.0)   # and -F_cneg^ the other way
-    assert ext.regressor(0.0, 0.0) == (0.5, -0.5)          # between: the estimates' offset at e = 0
-    assert ext.regressor(0.005, 0.0001) == (0.75, -0.25)
+    ext = MracController(mrac_params())                    # rest_velocity 0.01, rest_error 5e-4
+    assert ext.regressor(0.0, 0.001) == (1.0, 0.0)
+    assert ext.regressor(0.005, -0.00025) == (0.0, -0.5)
+    assert ext.regressor(0.0, 0.0) == (0.0, 0.0)           # one-sided: nothing at e = 0
     assert ext.regressor(0.05, -0.001) == (1.0, 0.0)       # moving: the velocity decides
-    one_sided = MracController(mrac_params(rest_friction_offset=False))
-    assert one_sided.regressor(0.0, 0.0) == (0.0, 0.0)
-    assert one_sided.regressor(0.005, -0.0001) == (0.0, -0.5)
-    assert one_sided.regressor(0.0, 0.001) == (1.0, 0.0)
+    # rest_friction_offset: between the force that starts a move each way
+    both = MracController(mrac_params(rest_friction_offset=True, rest_error=2e-4))
+    assert both.regressor(0.0, 0.001) == (1.0, 0.0)        # beyond rest_error: F_cpos^
+    assert both.regressor(0.005, -0.00025) == (0.0, -1.0)  # and -F_cneg^ the other way
+    assert both.regressor(0.0, 0.0) == (0.5, -0.5)         # at e = 0 the estimates' offset
+    assert both.regressor(0.005, 0.0001) == (0.75, -0.25)
+    assert both.regressor(0.05, -0.001) == (1.0, 0.0)
     # and Eq. 2, F_f = F_v x' + F_cpos sat1 + F_cneg sat2, is what Eq. 20 adds
     c = MracController(mrac_params(variant='paper', fv_hat0=10.0, fcpos_hat0=4.0, fcneg_hat0=5.0,
                                    gamma1=0.0, gamma2=0.0, gamma3=0.0))
@@ -572,8 +574,8 @@ def test_a_velocity_noise_crossing_is_not_a_break_away():
         out = c.step(1e-3, -0.0002, -0.015, 0.0, 0.0)
         assert not c.moving and c.integral > wound
         wound = c.integral
-    # the friction term is still the at-rest one of e (e = 0.1 mm: s = 0.5), not -F_cneg^
-    assert c.regressor(-0.015, 1e-4, c.moving) == (0.75, -0.25)
+    # the friction term is still +F_cpos^ sat(e / rest_error) (e > 0), not -F_cneg^
+    assert c.regressor(-0.015, 2e-4, c.moving) == (0.4, 0.0)
     assert out.fd > at_rest - 1.05 * 200.0 * 0.015 - 0.1
     c.step(1e-3, -0.0002, -0.015, 0.0, 0.0)         # the 5th: moving, released
     assert c.moving and c.integral == 0.0

@@ -25,11 +25,11 @@
 # the friction direction at rest is taken from e with a smooth sign 0.2 mm wide (the
 # default 0.5 mm gives a piston standing 0.07 mm off 14 % of the Coulomb estimate), and
 # the at-rest integral runs 1.5x faster. Measured offline, 20 mm moves (README, "Driving
-# the axis from an application"): in_position at worst 0.86 s instead of 1.23 s; on the
+# the axis from an application"): in_position at worst 0.83 s instead of 1.22 s; on the
 # README's 50 tolerance plants (benchmarks/robustness.py with this section) step holds
-# < 0.05 mm on 27 of 50 instead of 14. They are not the defaults because two figures of
-# the step scenarios get worse with them: the matched plant's payload hold (0.028 mm
-# instead of 0.016) and the bench plant's step hold (0.24 mm instead of 0.052).
+# < 0.05 mm on 29 of 50 instead of 18, but 20 hunt instead of 15. They are not the
+# defaults because the matched plant's payload hold gets worse with them (0.019 mm
+# instead of 0.014) and more holds hunt.
 /**/mrac_controller:
   ros__parameters:
     fcpos_hat0: 4.0

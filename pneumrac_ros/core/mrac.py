@@ -24,7 +24,7 @@ Variants (parameter ``variant``):
     friction direction in H (and so in Eq. 20 and Eq. 36) is taken from the error, as a
     smooth sign s = sat(e / ``rest_error``), instead of from the noise-dominated velocity: at
     rest the static friction of the plant opposes the net applied force, whose direction
-    is that of e. With ``rest_friction_offset`` (on) the term runs between the force that
+    is that of e. With ``rest_friction_offset`` (off by default) the term runs between the force that
     starts a move each way, F_cpos^ (1 + s)/2 - F_cneg^ (1 - s)/2: at e = 0 it is the
     estimates' common offset (F_cpos^ - F_cneg^)/2, which is what an unmodelled load
     does to them (off: F_cpos^ max(s, 0) + F_cneg^ min(s, 0), zero at e = 0). With ``adapt_at_rest`` (off by default) the Coulomb estimate of that
