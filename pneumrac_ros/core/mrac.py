@@ -24,11 +24,12 @@ Variants (parameter ``variant``):
     friction direction in H (and so in Eq. 20 and Eq. 36) is taken from the error, as a
     smooth sign s = sat(e / ``rest_error``), instead of from the noise-dominated velocity: at
     rest the static friction of the plant opposes the net applied force, whose direction
-    is that of e. With ``rest_friction_offset`` (off by default) the term runs between the force that
-    starts a move each way, F_cpos^ (1 + s)/2 - F_cneg^ (1 - s)/2: at e = 0 it is the
-    estimates' common offset (F_cpos^ - F_cneg^)/2, which is what an unmodelled load
-    does to them (off: F_cpos^ max(s, 0) + F_cneg^ min(s, 0), zero at e = 0). With ``adapt_at_rest`` (off by default) the Coulomb estimate of that
-    direction also keeps adapting at rest. Integral action on e while the model and the
+    is that of e: F_cpos^ max(s, 0) + F_cneg^ min(s, 0). With ``rest_friction_offset``
+    (off by default) the term runs instead between the force that starts a move each
+    way, F_cpos^ (1 + s)/2 - F_cneg^ (1 - s)/2: at e = 0 it is the estimates' common
+    offset (F_cpos^ - F_cneg^)/2, which is what an unmodelled load does to them. With
+    ``adapt_at_rest`` (off by default) the Coulomb estimate of that direction also keeps
+    adapting at rest. Integral action on e while the model and the
     piston are at rest (``rest_integral_gain``, on by default, clamped to
     ``rest_integral_limit``, restarted at every new move) supplies the Stribeck excess and
     any static offset; it is released when the piston breaks away
