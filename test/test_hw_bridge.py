@@ -638,6 +638,51 @@ def test_supervisor_waits_runs_and_latches_faults():
     assert sup.state(0.008) == 'running'
 
 
+def test_link_faults_on_a_stall_of_its_safety_loop_only_if_the_loop_was_running_at_its_start():
+    """HostLink over real UDP sockets on a stepped clock: a gap in the safety loop's ticks
+    longer than sensor_timeout_s is an internal_error when the controllers were driving the
+    valve as it began; one during which they only started (the composed process's start-up)
+    is counted, not a fault, and the watchdogs go on from there."""
+    from pneumrac_ros.hw.link import HostLink
+    bridge_port, device_port = free_udp_ports(2)
+    p = P.defaults('hardware_bridge')
+    p.update(bind_port=bridge_port, device_port=device_port)
+    device = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    device.bind(('127.0.0.1', device_port))
+    now = [100.0]
+    link = HostLink(p, publish=lambda values: None, log=lambda severity, text: None,
+                    clock=lambda: now[0])
+
+    def frame(k, t):
+        now[0] = t
+        device.sendto(pack(SensorFrame(7, k, 1000 * k, 5.0, 3.0, 3.0)), link.bind)
+        assert select.select([link.sock], [], [], 2.0)[0]
+        link._drain(now[0])
+
+    try:
+        link._tick(now[0])                         # the safety loop's first tick, waiting
+        assert link.sup.state(now[0]) == 'waiting'
+        frame(0, 100.065)                          # 65 ms later: the device, then a command
+        link.command(now[0], link.t_last, 5.2)
+        assert link.sup.state(now[0]) == 'running'
+        now[0] = 100.066
+        link._tick(now[0])                         # the loop comes back: 66 ms missed
+        assert link.stalls == 1 and not link.sup.faults
+        assert link.sup.state(now[0]) == 'running'
+        for k in range(1, 5):                      # running, ticking every sample
+            frame(k, 100.066 + 0.001 * k)
+            link.command(now[0], link.t_last, 5.2)
+            link._tick(now[0])
+        frame(5, now[0] + 0.060)                   # a stall while running
+        link.command(now[0], link.t_last, 5.2)
+        link._tick(now[0])
+        assert link.stalls == 2 and 'internal_error' in link.sup.faults
+        assert 'the safety loop stalled for 0.060 s' in link.sup.faults['internal_error']
+    finally:
+        link.close()
+        device.close()
+
+
 def test_link_puts_the_valve_at_null_in_a_late_cycle_at_rest():
     """HostLink over real UDP sockets, the test as the device, on a stepped clock. Running,
     the axis at rest: a sensor frame that finds no command answering the last
