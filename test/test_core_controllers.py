@@ -190,7 +190,7 @@ def test_paper_variant_has_no_friction_or_adaptation_at_standstill():
 
 
 def test_extended_at_rest_pushes_in_the_direction_of_the_error_and_integrates():
-    c = MracController(mrac_params(fcpos_hat0=4.0, fcneg_hat0=3.0))
+    c = MracController(mrac_params(fcpos_hat0=4.0, fcneg_hat0=3.0, adapt_at_rest=False))
     c.step(0.0, 0.0, 0.0, 0.0, 0.0)
     out = c.step(1e-3, -0.001, 0.0, 0.0, 0.0)       # stuck 1 mm below the target
     base = 1.05 * 4000 * 0.001 - 1.05 * 9.81
@@ -198,7 +198,7 @@ def test_extended_at_rest_pushes_in_the_direction_of_the_error_and_integrates():
     first = out.fd
     out = _step(c, -0.001, 0.0, 0.0, n=100)
     assert out.fd > first + 5.0                       # integral action at rest
-    assert c.fcpos_hat == 4.0                         # estimates learn during motion only
+    assert c.fcpos_hat == 4.0                         # adapt_at_rest off: learnt in motion only
     c2 = MracController(mrac_params(fcpos_hat0=4.0, fcneg_hat0=3.0))
     c2.step(0.0, 0.0, 0.0, 0.0, 0.0)
     out = c2.step(1e-3, 0.001, 0.0, 0.0, 0.0)
@@ -465,13 +465,13 @@ def test_regressor_is_eq3_and_eq4_in_motion_and_the_error_direction_at_rest():
     assert paper.regressor(0.1, 0.0) == (1.0, 0.0)
     assert paper.regressor(-0.1, 0.0) == (0.0, -1.0)
     assert paper.regressor(0.0, 0.001) == (0.0, 0.0)       # at rest the paper's law has none
-    ext = MracController(mrac_params())                    # rest_velocity 0.01, rest_error 5e-4
+    ext = MracController(mrac_params(rest_friction_offset=False, rest_error=5e-4))
     assert ext.regressor(0.0, 0.001) == (1.0, 0.0)
     assert ext.regressor(0.005, -0.00025) == (0.0, -0.5)
     assert ext.regressor(0.0, 0.0) == (0.0, 0.0)           # one-sided: nothing at e = 0
     assert ext.regressor(0.05, -0.001) == (1.0, 0.0)       # moving: the velocity decides
     # rest_friction_offset: between the force that starts a move each way
-    both = MracController(mrac_params(rest_friction_offset=True, rest_error=2e-4))
+    both = MracController(mrac_params())                   # the default: rest_error 2e-4
     assert both.regressor(0.0, 0.001) == (1.0, 0.0)        # beyond rest_error: F_cpos^
     assert both.regressor(0.005, -0.00025) == (0.0, -1.0)  # and -F_cneg^ the other way
     assert both.regressor(0.0, 0.0) == (0.5, -0.5)         # at e = 0 the estimates' offset
@@ -485,6 +485,53 @@ def test_regressor_is_eq3_and_eq4_in_motion_and_the_error_direction_at_rest():
     b = MracController(mrac_params(variant='paper', gamma1=0.0, gamma2=0.0, gamma3=0.0))
     b.step(0.0, 0.0, 0.0, 0.0, 0.0)
     assert a.fd - b.step(1e-3, 0.0, -0.1, 0.0, 0.0).fd == pytest.approx(10.0 * -0.1 - 5.0)
+
+
+def held_at_rest(e0, **over):
+    """A controller in a hold: model at rest on r = 0, the piston at rest e0 (m) from it."""
+    c = MracController(mrac_params(fcpos_hat0=4.0, fcneg_hat0=3.0, gamma2=2000.0, gamma3=1000.0,
+                                   **over))
+    c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+    c.step(1e-3, -e0, 0.0, 0.0, 0.0)
+    return c
+
+
+def test_adapt_at_rest_learns_the_coulomb_estimates_from_eta_e_in_a_hold():
+    """In a hold, at rest: Eq. 36 with the at-rest regressor and eta e in place of e1 (e' is
+    velocity noise there); F_v^ does not move; the velocity noise changes nothing, and a
+    small error is learnt even where |e1| would be inside the dead zone."""
+    e0 = 5e-5                              # s = e/rest_error = 0.25: regressor (0.625, -0.375)
+    c = held_at_rest(e0)
+    before = (c.fv_hat, c.fcpos_hat, c.fcneg_hat)
+    out = c.step(1e-3, -e0, 0.003, 0.0, 0.0)           # +3 mm/s of noise, below rest_velocity
+    k = 1e-3 * 30.0 * e0 / 1.05                        # dt eta e / M
+    assert 30.0 * e0 < 4e-3                            # eta e alone is inside e1_dead_zone
+    assert c.fv_hat == before[0]
+    assert_allclose(c.fcpos_hat - before[1], 2000.0 * 0.625 * k, rtol=1e-9)
+    assert_allclose(c.fcneg_hat - before[2], 1000.0 * -0.375 * k, rtol=1e-9)
+    assert out.e == pytest.approx(e0)
+    other = held_at_rest(e0)
+    other.step(1e-3, -e0, -0.003, 0.0, 0.0)            # the noise the other way: the same
+    assert (other.fcpos_hat, other.fcneg_hat) == (c.fcpos_hat, c.fcneg_hat)
+    # the offset grows (the piston needs more force towards +), the mean only by (s1 + s2)/2
+    assert (c.fcpos_hat - c.fcneg_hat) > (before[1] - before[2])
+
+
+def test_adapt_at_rest_is_for_holds_only_and_switchable():
+    """Not at rest on a moving reference (a sine's reversal), not with the option off, and
+    not beyond adapt_error_max."""
+    off = held_at_rest(1e-4, adapt_at_rest=False)
+    est = (off.fv_hat, off.fcpos_hat, off.fcneg_hat)
+    off.step(1e-3, -1e-4, 0.0, 0.0, 0.0)
+    assert (off.fv_hat, off.fcpos_hat, off.fcneg_hat) == est
+    moving_r = held_at_rest(1e-4)
+    est = (moving_r.fv_hat, moving_r.fcpos_hat, moving_r.fcneg_hat)
+    moving_r.step(1e-3, -1e-4, 0.0, 0.0, 1e-6)         # r moves on: not a hold
+    assert (moving_r.fv_hat, moving_r.fcpos_hat, moving_r.fcneg_hat) == est
+    far = held_at_rest(3e-3)                           # |e| > adapt_error_max (2 mm)
+    est = (far.fcpos_hat, far.fcneg_hat)
+    far.step(1e-3, -3e-3, 0.0, 0.0, 0.0)
+    assert (far.fcpos_hat, far.fcneg_hat) == est
 
 
 def test_typed_parameters_are_checked_once_and_swapped_whole():
@@ -525,7 +572,9 @@ def test_adapt_gate_step_learns_a_large_error_on_a_smooth_reference():
 
 
 def test_adapt_gate_step_holds_from_a_jump_until_model_and_piston_arrive():
-    c = MracController(mrac_params(gamma2=2000.0, gamma3=2000.0))
+    # (adapt_at_rest off: its learning at rest, and then the fc_mean_min floor, would
+    # move fcpos_hat in the steps at rest below)
+    c = MracController(mrac_params(gamma2=2000.0, gamma3=2000.0, adapt_at_rest=False))
     c.step(0.0, 0.0, 0.0, 0.0, 0.0)
     c.step(1e-3, 0.0, 0.0, 0.0, 0.06)              # a 60 mm step of r
     assert c.gate_armed
@@ -562,7 +611,8 @@ def test_a_velocity_noise_crossing_is_not_a_break_away():
     break-away), as is any crossing while the reference moves."""
     def stuck(**over):
         c = MracController(mrac_params(fcpos_hat0=4.0, fcneg_hat0=5.0, gamma1=0.0, gamma2=0.0,
-                                       gamma3=0.0, **over))
+                                       gamma3=0.0, rest_friction_offset=False, rest_error=5e-4,
+                                       **over))
         c.step(0.0, 0.0, 0.0, 0.0, 0.0)
         for _ in range(200):                        # stuck 0.2 mm short: the integral grows
             c.step(1e-3, -0.0002, 0.0, 0.0, 0.0)

@@ -24,12 +24,14 @@ Variants (parameter ``variant``):
     friction direction in H (and so in Eq. 20 and Eq. 36) is taken from the error, as a
     smooth sign s = sat(e / ``rest_error``), instead of from the noise-dominated velocity: at
     rest the static friction of the plant opposes the net applied force, whose direction
-    is that of e: F_cpos^ max(s, 0) + F_cneg^ min(s, 0). With ``rest_friction_offset``
-    (off by default) the term runs instead between the force that starts a move each
-    way, F_cpos^ (1 + s)/2 - F_cneg^ (1 - s)/2: at e = 0 it is the estimates' common
-    offset (F_cpos^ - F_cneg^)/2, which is what an unmodelled load does to them. With
-    ``adapt_at_rest`` (off by default) the Coulomb estimate of that direction also keeps
-    adapting at rest. Integral action on e while the model and the
+    is that of e. By default (``rest_friction_offset``) the term runs between the force
+    that starts a move each way, F_cpos^ (1 + s)/2 - F_cneg^ (1 - s)/2: at e = 0 it is
+    the estimates' common offset (F_cpos^ - F_cneg^)/2, which is what an unmodelled load
+    does to them (false: F_cpos^ max(s, 0) + F_cneg^ min(s, 0), zero at e = 0). With
+    ``adapt_at_rest`` (on by default) the Coulomb estimates keep adapting while the
+    piston rests in a hold, through that regressor and from eta e alone (e' at rest is
+    the velocity noise): near e = 0 they learn the offset, beyond ``rest_error`` the
+    level of the error's direction. Integral action on e while the model and the
     piston are at rest (``rest_integral_gain``, on by default, clamped to
     ``rest_integral_limit``, restarted at every new move) supplies the Stribeck excess and
     any static offset; it is released when the piston breaks away
@@ -37,8 +39,8 @@ Variants (parameter ``variant``):
     (``rest_integral_reset``, off). The piston counts as moving again only once |x'|
     has stayed at or above ``rest_velocity`` for ``rest_exit_time`` (5 ms): a crossing
     by velocity noise is not a break-away;
-  * adaptation only where it measures friction: none at rest, none while |e| exceeds
-    ``adapt_error_max`` during the flow-limited transient of a step (``adapt_gate``:
+  * adaptation only where it measures friction: at rest only as above, none while |e|
+    exceeds ``adapt_error_max`` during the flow-limited transient of a step (``adapt_gate``:
     'step' arms that hold at a jump of r and lifts it when model and piston have arrived;
     'always' holds whenever |e| is large, which on a smooth reference blocks exactly the
     large errors a plant with unmodelled offsets needs to learn from);
@@ -338,11 +340,18 @@ class MracController:
         out = MracOutput(fd, fd_dot, xm, xmd, xmdd, e, ed, e1,
                          self.fv_hat, self.fcpos_hat,
                          self.fcpos_hat if symmetric else self.fcneg_hat)
-        if not (at_rest and not p.adapt_at_rest):
-            # At rest the measured velocity is sensor noise: x' e1 ~ -x'^2 would drag
-            # F_v^ down and the noisy sign would move the Coulomb terms, so (extended,
-            # adapt_at_rest false) the estimates learn during motion only.
+        if not at_rest:
             self._adapt(dt, xdot, s1, s2, e, e1, xmd)
+        elif p.adapt_at_rest and r_held:
+            # At rest the measured velocity is sensor noise: in e1 = e' + eta e it is all of
+            # e' (e' = -x' with the model at rest), and x' e1 ~ -x'^2 would drag F_v^ down.
+            # So only the Coulomb estimates learn, through the at-rest regressor (the
+            # error's direction), from eta e, the part of e1 the noise does not make: an
+            # integral of e that, unlike the at-rest integral, is not released at
+            # break-away and carries over to the next hold. In a hold only: at the
+            # reversals of a sine it worsened the bench plant's 1 Hz sine (0.59-0.63
+            # against 0.57-0.61 mm over noise seeds 1-5).
+            self._adapt(dt, 0.0, s1, s2, e, p.eta * e, xmd, at_rest=True)
         self.last = out
         return out
 
@@ -400,8 +409,10 @@ class MracController:
             self.integral = min(max(self.integral + p.rest_integral_gain * e * dt, -lim), lim)
 
     def _adapt(self, dt: float, xdot: float, s1: float, s2: float, e: float, e1: float,
-               xm_dot: float = 0.0) -> None:
-        """Eq. 36 over dt with the regressor (s1, s2), and the extended variant's rules."""
+               xm_dot: float = 0.0, at_rest: bool = False) -> None:
+        """Eq. 36 over dt with the regressor (s1, s2), and the extended variant's rules.
+        ``at_rest``: the at-rest adaptation (``adapt_at_rest``), whose e1 is eta e alone;
+        the dead zone on e1, sized for the measured velocity's noise, does not apply."""
         p = self.config
         if self.hold:  # the node's watchdog: a safety hold in every variant
             return
@@ -410,7 +421,7 @@ class MracController:
             if abs(e) > p.adapt_error_max and (p.adapt_gate == 'always' or self.gate_armed
                                                 or abs(xm_dot) < p.rest_velocity):
                 return   # a step's transient, or a disturbance about a model at rest
-            if p.freeze_adaptation or abs(e1) < p.e1_dead_zone:
+            if p.freeze_adaptation or (abs(e1) < p.e1_dead_zone and not at_rest):
                 return
         k = dt * e1 / p.mass
         self.fv_hat += p.gamma1 * xdot * k

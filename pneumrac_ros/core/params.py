@@ -423,17 +423,18 @@ MRAC_PARAMS = [
        'error during a fast transient comes from the flow-limited valve, not from friction', 'm',
        lo=0.0, lo_open=True),
     _p('rest_velocity', 0.01, 'Extended: |measured velocity| below this counts as at rest', 'm/s', lo=0.0),
-    _p('rest_error', 5.0e-4, 'Extended: at rest, the friction direction is taken from e beyond this '
+    _p('rest_error', 2.0e-4, 'Extended: at rest, the friction direction is taken from e beyond this '
        'error (smooth sign, width rest_error)', 'm', lo=0.0, lo_open=True),
-    _p('rest_friction_offset', False, 'Extended: at rest the friction term runs between the two '
+    _p('rest_friction_offset', True, 'Extended: at rest the friction term runs between the two '
        'Coulomb estimates, F_cpos^ (1 + s)/2 - F_cneg^ (1 - s)/2 with s = sat(e/rest_error): at e = 0 '
        'it is (F_cpos^ - F_cneg^)/2, the constant force an unmodelled load adds to one estimate and '
        'takes from the other, which the at-rest integral otherwise carries and loses at every '
-       'break-away (false: F_cpos^ max(s, 0) + F_cneg^ min(s, 0), zero at e = 0). Off by default: '
-       'with rest_error 0.2 mm it helps plants with unmodelled loads and offsets, but the matched '
-       'axis on a real-time loop holds worse (README, the robustness ablation)', ''),
-    _p('adapt_at_rest', False, 'Extended: keep adapting the Coulomb estimate of the error direction at '
-       'rest (false: estimates learn during motion only, as in the paper)', ''),
+       'break-away (false: F_cpos^ max(s, 0) + F_cneg^ min(s, 0), zero at e = 0)', ''),
+    _p('adapt_at_rest', True, 'Extended: in a hold (the reference standing still) the Coulomb '
+       'estimates keep adapting while the piston is at rest, through the at-rest regressor and from '
+       'eta e (the part of e1 that is not velocity noise), so they learn the force that holds the '
+       'piston, e.g. an unmodelled load, and keep it past break-away (false: the estimates learn '
+       'during motion only, as in the paper)', ''),
     _p('rest_integral_gain', 100000.0, 'Extended: integral action on e while the model and the piston are '
        'at rest (reset at every new move)', 'N/(m*s)', lo=0.0),
     _p('rest_integral_reset', False, 'Extended: restart the at-rest integral from zero when e changes '
