@@ -21,18 +21,14 @@
 #
 # Point-to-point motion is judged by how soon a move is complete (pneumrac/in_position),
 # and a piston that stops a few hundredths of a millimetre short waits for the at-rest
-# friction terms to break it away. Two of the MRAC's at-rest rules are set for that here:
-# the friction direction at rest is taken from e with a smooth sign 0.2 mm wide (the
-# default 0.5 mm gives a piston standing 0.07 mm off 14 % of the Coulomb estimate), and
-# the at-rest integral runs 1.5x faster. Measured offline, 20 mm moves (README, "Driving
-# the axis from an application"): in_position at worst 0.83 s instead of 1.22 s; on the
-# README's 50 tolerance plants (benchmarks/robustness.py with this section) step holds
-# < 0.05 mm on 29 of 50 instead of 18, but 20 hunt instead of 15. They are not the
-# defaults because the matched plant's payload hold gets worse with them (0.019 mm
-# instead of 0.014) and more holds hunt.
+# friction terms to break it away, so the at-rest integral runs 1.5x faster here.
+# Measured offline, 20 mm moves (README, "Driving the axis from an application"):
+# in_position at worst 0.81 s instead of 0.93 s; on the README's 50 tolerance plants
+# (benchmarks/robustness.py with this section) step holds < 0.05 mm on 43 of 50 as with
+# the defaults, but 7 hunt instead of 5, so it is not the default. (rest_error 0.2 mm,
+# set here before, is the default now.)
 /**/mrac_controller:
   ros__parameters:
     fcpos_hat0: 4.0
     fcneg_hat0: 4.0
-    rest_error: 0.0002
     rest_integral_gain: 150000.0
