@@ -471,17 +471,24 @@ class Probe(Node):
                     return d
         return None
 
-    def call(self, client, request, timeout=5.0):
-        """Send ``request`` and wait for the answer. The request is sent from the executor's
-        thread, which also takes the response: a client's send and take are not safe from
-        two threads at once (a segfault of the test process, seen once in a full run)."""
+    def call(self, client, request, timeout=5.0, attempts=3):
+        """Send ``request`` and wait for the answer, sending it again (``attempts`` in all)
+        if none comes: the requests here (set a parameter, clear a fault) may be repeated.
+        wait_for_service sees the server's request reader, not that the server has matched
+        this client's response reader; until it has, Fast DDS drops the response (after
+        100 ms, ros2/rmw_fastrtps#390), which a slow machine made this test meet (a first
+        set_parameters unanswered for 5 s in 2 of 5 runs of this module one day). The
+        request is sent from the executor's thread, which also takes the response: a
+        client's send and take are not safe from two threads at once (a segfault of the
+        test process, seen once in a full run)."""
         assert client.wait_for_service(timeout_sec=timeout), f'{client.srv_name} not available'
-        box = {}
-        with self.lock:
-            self._requests.append((client, request, box))
-        assert _wait(lambda: 'future' in box and box['future'].done(), timeout), \
-            f'{client.srv_name}: no answer'
-        return box['future'].result()
+        for _ in range(attempts):
+            box = {}
+            with self.lock:
+                self._requests.append((client, request, box))
+            if _wait(lambda: 'future' in box and box['future'].done(), timeout):
+                return box['future'].result()
+        raise AssertionError(f'{client.srv_name}: no answer to {attempts} requests of {timeout:g} s')
 
     def clear_fault(self):
         return self.call(self.clear_client, Trigger.Request())
