@@ -65,7 +65,11 @@ def test_force_tracking(tmp_path_factory):
 def test_symmetric_ablation_fails_with_an_offset(tmp_path_factory):
     asym, _ = metrics('step_60mm_payload', tmp_path_factory)
     sym, arrays = metrics('step_60mm_payload_symmetric', tmp_path_factory)
-    assert sym['steady_state_error_mm'] > 10 * asym['steady_state_error_mm']
+    # (with the adaptation at rest the one estimate is also learnt in the holds, which takes
+    # the held error down to about 3x the two-parameter model's; in motion it still cannot
+    # carry the offset: it roams, and the steps overshoot about 4x as far)
+    assert sym['steady_state_error_mm'] > 2 * asym['steady_state_error_mm']
+    assert sym['overshoot_mm'] > 3 * asym['overshoot_mm']
     fc = arrays[contract.MRAC_STATE][:, 8]
     assert np.ptp(fc[len(fc) // 2:]) > 5.0  # the single estimate roams
 

@@ -102,7 +102,11 @@ def test_kill_9_of_a_controller_nulls_the_valve_and_a_restart_takes_over(udp_con
     # (a file, not -p: the scenario file's /**/reference_generator section would win over -p)
     slow = tmp_path / 'slow_levels.yaml'
     slow.write_text(f'/**/reference_generator:\n  ros__parameters:\n    frequency: {0.5 / LEVEL_S!r}\n')
-    files = [PAPER, STEP, REALTIME, str(slow)]
+    # the controllers as on a real axis (config/hardware.yaml: kv = 100). Table 3's kv = 200
+    # keeps about 0.3 ms of delay margin, below this loop of processes' ~1 ms: its slow
+    # take-over approach rang, at up to 0.65 m/s with the at-rest rule of 2026-12-21 (4
+    # runs; 0.12-0.15 m/s with the one before); with kv = 100 it moves at 0.053-0.055 m/s
+    files = [PAPER, STEP, REALTIME, HARDWARE, str(slow)]
     endless = ['-p', 'duration:=0.0']
     procs = {}
 
