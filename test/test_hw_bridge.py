@@ -476,9 +476,10 @@ class Probe(Node):
         if none comes: the requests here (set a parameter, clear a fault) may be repeated.
         wait_for_service sees the server's request reader, not that the server has matched
         this client's response reader; until it has, Fast DDS drops the response (after
-        100 ms, ros2/rmw_fastrtps#390), which a slow machine made this test meet (a first
-        set_parameters unanswered for 5 s in 2 of 5 runs of this module one day). The
-        request is sent from the executor's thread, which also takes the response: a
+        100 ms, ros2/rmw_fastrtps#390), and only a new request gets one. (On a slow day a
+        first set_parameters went unanswered in 2 of 5 runs of this module; in a third
+        run three requests went unanswered too: the test process itself was starved by
+        the loop's SCHED_RR processes, which this does not mend.) The request is sent from the executor's thread, which also takes the response: a
         client's send and take are not safe from two threads at once (a segfault of the
         test process, seen once in a full run)."""
         assert client.wait_for_service(timeout_sec=timeout), f'{client.srv_name} not available'
