@@ -26,9 +26,10 @@ from pneumrac_ros import contract as c
 from pneumrac_ros.core import params as core_params
 from pneumrac_ros.nodes import io
 from pneumrac_ros.nodes.runtime import RealtimePractice
-from test_nodes_lockstep import PAPER, node_command, node_env, spin_until
+from test_nodes_lockstep import PAPER, answered, node_command, node_env, spin_until
 
 TIMEOUT_S = 30.0
+ANSWER_S = 10.0         # per request, sent up to three times (answered)
 
 
 @pytest.mark.ros
@@ -101,26 +102,27 @@ def test_the_axis_process_has_the_nodes_parameters_and_topics_of_the_separate_no
     try:
         names = {'axis', 'plant_sim', 'reference_generator', 'mrac_controller', 'force_controller'}
         spin_until(ex, lambda: names <= set(client.get_node_names()), TIMEOUT_S, 'the composed nodes')
+        clients = {}
         for name in sorted(names):
-            pc = AsyncParameterClient(client, name)
+            pc = clients[name] = AsyncParameterClient(client, name)
             spin_until(ex, pc.services_are_ready, TIMEOUT_S, f'{name} parameter services')
-            future = pc.list_parameters()
-            spin_until(ex, future.done, TIMEOUT_S, f'{name} list_parameters')
-            listed = set(future.result().result.names)
+            listed = set(answered(ex, pc.list_parameters, ANSWER_S, f'{name} list_parameters').result.names)
             assert set(core_params.SCHEMA[name]) <= listed, (name, set(core_params.SCHEMA[name]) - listed)
             if name != 'axis':
-                future = pc.get_parameters(['mode', 'rate_hz' if name == 'plant_sim' else 'watchdog_s'
-                                            if name != 'reference_generator' else 'waveform'])
-                spin_until(ex, future.done, TIMEOUT_S, f'{name} get_parameters')
+                names_got = ['mode', 'rate_hz' if name == 'plant_sim' else 'watchdog_s'
+                             if name != 'reference_generator' else 'waveform']
+                answered(ex, lambda: pc.get_parameters(names_got), ANSWER_S, f'{name} get_parameters')
         # ros2 param set /mrac_controller kp 4000 (an integer: taken as the number it means)
-        pc = AsyncParameterClient(client, 'mrac_controller')
-        future = pc.set_parameters([Parameter('kp', value=4000)])
-        spin_until(ex, future.done, TIMEOUT_S, 'set kp')
-        assert future.result().results[0].successful
-        future = pc.get_parameters(['kp', 'gamma2'])
-        spin_until(ex, future.done, TIMEOUT_S, 'get kp')
-        kp, gamma2 = (v.double_value for v in future.result().values)
+        pc = clients['mrac_controller']
+        result = answered(ex, lambda: pc.set_parameters([Parameter('kp', value=4000)]), ANSWER_S, 'set kp')
+        assert result.results[0].successful
+        result = answered(ex, lambda: pc.get_parameters(['kp', 'gamma2']), ANSWER_S, 'get kp')
+        kp, gamma2 = (v.double_value for v in result.values)
         assert kp == 4000.0 and gamma2 == expected['mrac_controller']['gamma2']
+        # and it keeps answering while its lockstep loop runs flat out (its step hand-over
+        # had kept the executor's queue growing: 0.2, 2.5, 4.7 s, then no answer)
+        for k in range(10):
+            answered(ex, lambda: pc.get_parameters(['kp']), 5.0, f'get kp, request {k}', attempts=1)
         topics = dict(client.get_topic_names_and_types())
         for topic in c.TOPICS:
             assert topic in topics, f'{topic} is not in the graph'

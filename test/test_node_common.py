@@ -28,7 +28,7 @@ from pneumrac_ros.core.errors import ParameterError
 from pneumrac_ros.core.params import NODE_PARAMS, SCHEMA, defaults
 from pneumrac_ros.nodes import io, runtime, pairing, params as node_params
 
-from test_nodes_lockstep import retire_node, spin_until
+from test_nodes_lockstep import answered, retire_node, spin_until
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TIMEOUT_S = 15.0
@@ -45,9 +45,9 @@ class SchemaNode(Node):
         self.params = node_params.declare_from_schema(self, key, self.applied.append, check=check)
 
 
-def call(executor, future):
-    spin_until(executor, future.done, TIMEOUT_S, 'a service reply')
-    return future.result()
+def call(executor, send):
+    """The answer to the repeatable request ``send()`` makes (sent again if none comes)."""
+    return answered(executor, send, TIMEOUT_S)
 
 
 @pytest.fixture
@@ -70,20 +70,20 @@ def remote(executor, client, name):
 def set_remote(executor, pc, name, value, type_=None):
     """Set one parameter through /<node>/set_parameters, as `ros2 param set` does."""
     prm = Parameter(name, type_, value) if type_ is not None else Parameter(name, value=value)
-    result = call(executor, pc.set_parameters([prm]))
+    result = call(executor, lambda: pc.set_parameters([prm]))
     assert len(result.results) == 1
     return result.results[0]
 
 
 def get_remote(executor, pc, name):
-    result = call(executor, pc.get_parameters([name]))
+    result = call(executor, lambda: pc.get_parameters([name]))
     return parameter_value_to_python(result.values[0]), result.values[0].type
 
 
 def dump_remote(executor, pc, node_name):
     """The node's parameters via list_parameters + get_parameters, as a params-file dict."""
-    names = sorted(call(executor, pc.list_parameters()).result.names)
-    values = call(executor, pc.get_parameters(names)).values
+    names = sorted(call(executor, lambda: pc.list_parameters()).result.names)
+    values = call(executor, lambda: pc.get_parameters(names)).values
     return {node_name: {'ros__parameters': {
         n: parameter_value_to_python(v) for n, v in zip(names, values)}}}
 
@@ -484,6 +484,55 @@ def test_input_check_with_a_node_logger(ros_context):
         assert check(_msg('t,r', [0.0, math.nan])) is None
         assert check(_msg('t,r', [0.0, 0.01])) == (0.0, 0.01)
     finally:
+        node.destroy_node()
+
+
+@pytest.mark.ros
+def test_call_soon_one_call_per_burst_from_any_thread_and_its_exception_raised(ros_context):
+    """CallSoon: triggers before the call make one call, from a callback or another
+    thread; a call that triggers the next (a composed lockstep loop) leaves the executor
+    free for everything else (a timer it had re-armed kept growing its queue); an
+    exception of the function comes out of spin_once (a task's own would end the process
+    with rclpy 7.1's EventsExecutor)."""
+    import threading
+
+    executor = EventsExecutor(context=ros_context)
+    node = Node('call_soon_test', context=ros_context)
+    executor.add_node(node)
+    try:
+        calls = []
+        soon = io.CallSoon(node, lambda: calls.append(1))
+        for _ in range(5):
+            soon.trigger()
+        spin_until(executor, lambda: calls, 5.0, 'the call')
+        for _ in range(5):
+            executor.spin_once(timeout_sec=0.01)
+        assert len(calls) == 1
+        worker = threading.Thread(target=soon.trigger)
+        worker.start()
+        worker.join()
+        spin_until(executor, lambda: len(calls) == 2, 5.0, 'the call from another thread')
+
+        # a chain: each call triggers the next; a timer of the node still runs on time
+        chained = []
+        chain = io.CallSoon(node, lambda: (chained.append(1), chain.trigger()))
+        ticks = []
+        node.create_timer(0.01, lambda: ticks.append(time.monotonic()), clock=io.steady_clock())
+        chain.trigger()
+        t0 = time.monotonic()
+        spin_until(executor, lambda: len(ticks) >= 20, 10.0, '20 ticks of a 10 ms timer')
+        assert time.monotonic() - t0 < 2.0, 'the chain kept the timer waiting'
+        assert len(chained) > 100
+
+        def boom():
+            raise ValueError('boom from the function')
+        failing = io.CallSoon(node, boom)
+        failing.trigger()
+        with pytest.raises(ValueError, match='boom from the function'):
+            for _ in range(100):
+                executor.spin_once(timeout_sec=0.01)
+    finally:
+        executor.shutdown()
         node.destroy_node()
 
 

@@ -109,6 +109,26 @@ def spin_until(executor, done, timeout, what='condition'):
         executor.spin_once(timeout_sec=0.02)
 
 
+def answered(executor, send, timeout, what='a service reply', attempts=3):
+    """The answer to a repeatable request, made by ``send()`` (which returns its future),
+    sent again (``attempts`` in all, ``timeout`` each) when no answer comes.
+
+    A client that sees the server (``services_are_ready``) has matched the server's request
+    reader, not that the server has matched the client's response reader; until it has,
+    Fast DDS drops the response (ros2/rmw_fastrtps#390) and only a new request is answered.
+    Seen in CI: a set_parameters to a process busy starting five nodes, unanswered for 30 s.
+    """
+    for attempt in range(attempts):
+        future = send()
+        end = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        if future.done():
+            return future.result()
+        future.cancel()
+    pytest.fail(f'no answer to {attempts} requests of {timeout:g} s each: {what}')
+
+
 def retire_node(executor, node):
     """Take ``node`` out of a running executor and destroy it.
 

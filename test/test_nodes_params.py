@@ -27,7 +27,7 @@ from pneumrac_ros import contract as c
 from pneumrac_ros.core import params as core_params
 from pneumrac_ros.core.mrac import MracController
 from pneumrac_ros.nodes import io
-from test_nodes_lockstep import (PAPER, REPO, assert_clean_exit, retire_node, spin_until, start_node,
+from test_nodes_lockstep import (PAPER, REPO, answered, assert_clean_exit, retire_node, spin_until, start_node,
                                  stop_nodes)
 
 TIMEOUT_S = 20.0
@@ -81,19 +81,19 @@ class Driver(Node):
         return self.cmds[t], self.mstates.get(t)
 
 
-def call(executor, future):
-    spin_until(executor, future.done, TIMEOUT_S, 'a service reply')
-    return future.result()
+def call(executor, send):
+    """The answer to the repeatable request ``send()`` makes (sent again if none comes)."""
+    return answered(executor, send, TIMEOUT_S)
 
 
 def set_param(executor, client, name, value, type_=None):
     prm = Parameter(name, type_, value) if type_ is not None else Parameter(name, value=value)
-    (result,) = call(executor, client.set_parameters([prm])).results
+    (result,) = call(executor, lambda: client.set_parameters([prm])).results
     return result
 
 
 def get_param(executor, client, name):
-    (value,) = call(executor, client.get_parameters([name])).values
+    (value,) = call(executor, lambda: client.get_parameters([name])).values
     return parameter_value_to_python(value), value.type
 
 
@@ -168,7 +168,7 @@ def test_mrac_gains_set_live_act_on_the_next_step(graph, tmp_path):
         assert any(v != 0.0 for v in before), 'the estimates did not adapt: no test of the reset'
         trigger = driver.create_client(Trigger, '/mrac_controller/reset_estimates')
         assert trigger.wait_for_service(timeout_sec=TIMEOUT_S)
-        reply = call(executor, trigger.call_async(Trigger.Request()))
+        reply = call(executor, lambda: trigger.call_async(Trigger.Request()))
         assert reply.success and 'fv_hat0' in reply.message
         _, mstate, _ = step(6, want_state=True)
         after = [mstate[fields.index(n)] for n in ('fv_hat', 'fcpos_hat', 'fcneg_hat')]
@@ -269,8 +269,8 @@ def test_param_dump_of_each_node_is_a_file_it_accepts_back(graph, tmp_path):
             values = dict(node.params)
             client = AsyncParameterClient(client_node, name)
             spin_until(executor, client.services_are_ready, TIMEOUT_S, f'{name} parameter services')
-            names = sorted(call(executor, client.list_parameters()).result.names)
-            got = call(executor, client.get_parameters(names)).values
+            names = sorted(call(executor, lambda: client.list_parameters()).result.names)
+            got = call(executor, lambda: client.get_parameters(names)).values
             dump = {name: {'ros__parameters': {n: parameter_value_to_python(v)
                                                for n, v in zip(names, got)}}}
             path = tmp_path / f'{name}.yaml'
@@ -286,7 +286,7 @@ def test_param_dump_of_each_node_is_a_file_it_accepts_back(graph, tmp_path):
             assert any(p.type_ == Parameter.Type.STRING and core_params.SCHEMA[name][p.name].kind
                        == 'double' for p in own) or name not in ('plant_sim', 'force_controller'), \
                 'the file no longer has a double that the loader reads as a string: the case is gone'
-            results = call(executor, client.set_parameters(own)).results
+            results = call(executor, lambda: client.set_parameters(own)).results
             refused = [(p.name, r.reason) for p, r in zip(own, results) if not r.successful]
             assert not refused, f'{name}: {refused}'
             assert node.params == values, name

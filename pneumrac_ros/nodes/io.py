@@ -22,7 +22,7 @@
   once, in the publishing call, without serialisation or the middleware, and
   still goes to the middleware for everyone outside; their middleware
   subscriptions to such a topic are removed, so each message arrives exactly once.
-- :class:`CallSoon`: run a function from the executor soon (a one-shot timer),
+- :class:`CallSoon`: run a function from the executor soon (a task of the executor),
   to break a call chain or hand work over from another thread.
 - :class:`JointStates`: the axis as the rest of a robot sees it (``joint_states``).
 - :class:`Throttled`: a warning at most once a period per cause, with a count.
@@ -356,23 +356,56 @@ def subscribe(node, topic, callback, qos):
 
 
 class CallSoon:
-    """Call ``fn()`` from the executor as soon as it can (a one-shot steady timer).
+    """Call ``fn()`` from the executor as soon as it can: a task of the node's executor.
 
     ``trigger()`` may be called from a callback (to end a call chain before the next
     step starts a new one) or from another thread (a hand-over to the executor);
     several triggers before the call make one call.
+
+    Not a one-shot timer re-armed by each trigger, as it was: rclpy's EventsExecutor
+    queues a timer update on every reset and a dispatch on every update that finds the
+    timer due, and a timer re-armed from its own callback kept more and more of them in
+    the queue, ahead of everything else: a composed lockstep loop, which triggers one
+    step from the last, answered parameter services after 0.2, then 2.5, then 4.7 s,
+    then not within 5 s (so ``ros2 param set`` on it hung). A task is one queue entry.
+    An exception of ``fn`` is raised from a timer's callback instead of the task: rclpy
+    7.1's EventsExecutor ends the process with a segmentation fault on an exception in
+    a task, where one in a callback comes out of ``spin_once`` as usual.
     """
 
     def __init__(self, node, fn):
         self.fn = fn
-        self.timer = node.create_timer(1e-6, self._fire, clock=steady_clock(), autostart=False)
+        self.node = node
+        self.pending = False
+        self._error = None
+        # raises fn's exception; calls fn if triggered before the node has an executor
+        self._timer = node.create_timer(1e-6, self._on_timer, clock=steady_clock(), autostart=False)
 
     def trigger(self):
-        self.timer.reset()
+        if self.pending:
+            return
+        self.pending = True
+        executor = self.node.executor
+        if executor is None:
+            self._timer.reset()
+        else:
+            executor.create_task(self._fire)
 
     def _fire(self):
-        self.timer.cancel()
-        self.fn()
+        self.pending = False      # first: a trigger from now on is a new call
+        try:
+            self.fn()
+        except BaseException as exc:   # noqa: BLE001 -- raised from _on_timer (docstring)
+            self._error = exc
+            self._timer.reset()
+
+    def _on_timer(self):
+        self._timer.cancel()
+        error, self._error = self._error, None
+        if error is not None:
+            raise error
+        if self.pending:
+            self._fire()
 
 
 class JointStates:

@@ -226,8 +226,8 @@ class PlantSim(Node):
                 # publish led here): step from the executor, or the chain would recurse
                 self._step_soon.trigger()
             else:
-                # from the middleware: step now (the timer would add a round trip through
-                # the executor's timers thread to every step)
+                # from the middleware: step now (a task would add a round trip through the
+                # executor's queue to every step)
                 self._step_due()
         elif t >= self.valve_t:
             self._accept(t, voltage)
