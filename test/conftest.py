@@ -93,10 +93,11 @@ def benchmark_module(name):
 
 
 #: The bridge's faults that a stall of the whole machine raises (no sensor frame, its own
-#: safety thread not run, no valve command, for longer than their watchdogs): on a virtual
-#: machine that stalls 50-160 ms now and then (README, "On a real axis"), a realtime test's
-#: run can then not be judged. Its watchdogs have tests of their own.
-STALL_FAULTS = ('sensor_timeout', 'command_timeout', 'the safety loop stalled for')
+#: safety thread not run, the bridge process not run while its monitor stood in, no valve
+#: command, for longer than their watchdogs): on a virtual machine that stalls 50-160 ms
+#: now and then (README, "On a real axis"), a realtime test's run can then not be judged. Its watchdogs have tests of their own.
+STALL_FAULTS = ('sensor_timeout', 'command_timeout', 'the safety loop stalled for',
+                'the bridge process stalled for')
 
 
 def only_stall_faults(text):

@@ -21,9 +21,10 @@
   commands SAFE, and the stall is a latched fault; SIGINT -> SAFE from the shutdown
   path; SIGKILL -> SAFE from the monitor, which then ends.
 
-The loop's processes run under SCHED_RR where permitted (see ``RT``); the
-controllers take config/hardware.yaml (realtime timing, kv = 100; see
-``CONTROLLER_ARGS``).
+The loop's processes run under SCHED_RR where permitted (see ``RT``), at 500 Hz
+(``HIL_RATE_HZ``: at 1 kHz they left the test's own process too little of this
+2-core machine); the controllers take config/hardware.yaml (realtime timing,
+kv = 100; see ``CONTROLLER_ARGS``).
 
 Each test isolates itself with a ROS_DOMAIN_ID in 150..199 on which no other node
 is seen, and free UDP ports on 127.0.0.1. The realtime loop has a delay margin of
@@ -333,10 +334,31 @@ def _bridge_args(ports, sensor_timeout_s=SENSOR_TIMEOUT_S, command_timeout_s=COM
 # 2 ms. A file, not `-p kv:=...`: a node's own section in a params file wins over `-p`.
 CONTROLLER_ARGS = ['--params-file', PAPER, '--params-file', STEP, '--params-file', HARDWARE]
 
+#: The device's sample rate in this module's loops of processes. At 1 kHz the five Python
+#: processes (emulator, bridge, three controllers) took about 80 % of this 2-core machine
+#: under SCHED_RR (bridge 52 %, mrac_controller 34 %, force_controller 29 %, emulator 26 %,
+#: reference_generator 16 % of a CPU), and the test's own process, which must run to
+#: judge the loop (its probe stands in for the controllers, stamps their commands, counts
+#: the samples), fell behind whenever anything else ran: probes seconds behind the state,
+#: unanswered service calls, lost samples (4 of 5 runs of this module failed one day).
+#: At 500 Hz the loop takes half of that; the watchdogs, the faults and the safe state
+#: under test do not depend on the rate, and the steps settle as well (0.009-0.011 mm).
+#: The 1 kHz loop of processes is measured by benchmarks/hil_loop.py and ros_loop.py.
+HIL_RATE_HZ = 500.0
+
+
+def _rate_overlay(folder):
+    """A params file giving the emulator's plant HIL_RATE_HZ (pass it after the others)."""
+    path = os.path.join(folder, 'hil_rate.yaml')
+    with open(path, 'w', encoding='utf-8') as f:
+        f.write(f'/**/plant_sim:\n  ros__parameters:\n    rate_hz: {HIL_RATE_HZ}\n')
+    return path
+
 
 def _start_loop(procs, ports):
     """The bridge and the three controllers (the emulator comes when they are connected)."""
-    procs.node('bridge', 'hardware_bridge', *_bridge_args(ports), rt=BRIDGE_RT_PRIORITY)
+    procs.node('bridge', 'hardware_bridge', *_bridge_args(ports), '-p', f'rate_hz:={HIL_RATE_HZ}',
+               rt=BRIDGE_RT_PRIORITY)
     procs.node('force_controller', 'force_controller', *CONTROLLER_ARGS, rt=True)
     procs.node('mrac_controller', 'mrac_controller', *CONTROLLER_ARGS, rt=True)
     procs.node('reference_generator', 'reference_generator', *CONTROLLER_ARGS, rt=True)
@@ -649,8 +671,9 @@ def test_supervisor_waits_runs_and_latches_faults():
 def test_link_faults_on_a_stall_of_its_safety_loop_only_if_the_loop_was_running_at_its_start():
     """HostLink over real UDP sockets on a stepped clock: a gap in the safety loop's ticks
     longer than sensor_timeout_s is an internal_error when the controllers were driving the
-    valve as it began; one during which they only started (the composed process's start-up)
-    is counted, not a fault, and the watchdogs go on from there."""
+    valve as it began (whatever the state just after it); one during which they only
+    started (the composed process's start-up) is counted, not a fault, and the watchdogs go
+    on from there."""
     from pneumrac_ros.hw.link import HostLink
     bridge_port, device_port = free_udp_ports(2)
     p = P.defaults('hardware_bridge')
@@ -686,6 +709,28 @@ def test_link_faults_on_a_stall_of_its_safety_loop_only_if_the_loop_was_running_
         link._tick(now[0])
         assert link.stalls == 2 and 'internal_error' in link.sup.faults
         assert 'the safety loop stalled for 0.060 s' in link.sup.faults['internal_error']
+        # after a stall of the whole process the other thread may run first: its command,
+        # with the samples stale, makes the state 'waiting'; this thread's first frame then
+        # 'running' again. Still the stall of a running loop.
+        # The safety loop's own check, then the monitor's report (which comes a beat later).
+        for case, k in (('tick', 6), ('monitor', 10)):
+            assert link.clear(now[0])[0]
+            for j in range(k, k + 3):
+                frame(j, now[0] + 0.001)
+                link.command(now[0], link.t_last, 5.2)
+                link._tick(now[0])
+            assert link.sup.state(now[0]) == 'running' and not link.sup.faults
+            now[0] += 0.060
+            link.command(now[0], link.t_last, 5.2)
+            assert link.sup.state(now[0]) == 'waiting'
+            frame(k + 3, now[0] + 0.0005)
+            assert link.sup.state(now[0]) == 'running'
+            if case == 'monitor':
+                link.monitor_took_over(now[0], 0.055)
+                assert 'the bridge process stalled for 0.055 s' in link.sup.faults['internal_error']
+            else:
+                link._tick(now[0])
+                assert 'the safety loop stalled for 0.061 s' in link.sup.faults['internal_error']
     finally:
         link.close()
         device.close()
@@ -793,7 +838,8 @@ def hil(tmp_path_factory):
     try:
         _start_connected_loop(procs, graph, ports)
         procs.emulator('emulator', '--bind', f'127.0.0.1:{ports[1]}', '--bridge', f'127.0.0.1:{ports[0]}',
-                       '--params', PAPER, '--params', HARDWARE, '--scenario', 'step_60mm', rt=True)
+                       '--params', PAPER, '--params', HARDWARE, '--params', _rate_overlay(folder),
+                       '--scenario', 'step_60mm', rt=True)
         yield procs, graph, ports, contention
     finally:
         graph.close()
@@ -852,14 +898,40 @@ def test_realtime_udp_loop_reaches_the_steady_state_error(hil):
     assert probe.last_diag()[1] == DiagnosticStatus.OK, probe.last_diag()
 
 
-def _running(probe):
-    """Wait until the bridge runs (clearing a fault a busy machine may have caused)."""
-    def ok():
+def _running(probe, timeout=15.0):
+    """Wait until the bridge runs, clearing a fault a busy machine may have caused.
+
+    Where the test stands in for the controllers, first until the bridge takes its valve
+    commands (its subscription has matched the stand-in's publisher, made at the first
+    command): a clear before they arrive only trips command_timeout again. A clear at most
+    every 0.5 s, and "running" only when reported after the last clear (its state: the
+    level may be WARN for a note, such as the killed force controller's ghost beside the
+    stand-in, two publishers of one name until the ghost's lease ends)."""
+    end = time.monotonic() + timeout
+    if probe.commanding is not None:
+        _wait(lambda: probe.pub_valve is not None and probe.pub_valve.get_subscription_count() > 0,
+              timeout)
+        time.sleep(0.2)
+    cleared = -math.inf
+    while time.monotonic() < end:
         d = probe.last_diag()
-        if d is not None and d[1] == DiagnosticStatus.ERROR:
+        if d is not None and d[3].get('state') == 'running' and d[0] > cleared:
+            return True
+        if d is not None and d[1] == DiagnosticStatus.ERROR and time.monotonic() - cleared >= 0.5:
             probe.clear_fault()
-        return d is not None and d[1] == DiagnosticStatus.OK
-    return _wait(ok, 5.0, 0.1)
+            cleared = time.monotonic()
+        time.sleep(0.05)
+    return False
+
+
+def _not_running(probe, contention, what):
+    """The verdict when the bridge could not be brought to run before a test: skipped if
+    each fault it kept raising is one a stall of the machine raises (seen in CI: the bridge
+    process stalled for 85 ms while 5 % of the CPUs did other work), failed otherwise."""
+    d = probe.last_diag()
+    if d is not None and only_stall_faults(d[2]):
+        pytest.skip(f'the machine stalled (a watchdog fault after every clear), {what}: {d[2]}')
+    _realtime_verdict(contention.fraction(), [f'{what}: {d}'], '')
 
 
 def test_controllers_stop_gives_the_safe_state(hil):
@@ -871,7 +943,7 @@ def test_controllers_stop_gives_the_safe_state(hil):
                         ('pressure_max', 1.2e6)):
         assert probe.set_double(name, value).successful
     if not _running(probe):
-        _realtime_verdict(contention.fraction(), [f'the loop did not run: {probe.last_diag()}'], '')
+        _not_running(probe, contention, 'the loop did not run')
     time.sleep(0.2)
     t0 = time.monotonic()
     for name in ('force_controller', 'mrac_controller', 'reference_generator'):
@@ -905,7 +977,7 @@ def test_emulator_stop_stops_the_state_and_commands_the_safe_state(hil):
     probe.commanding = 5.0
     try:
         if not _running(probe):
-            _realtime_verdict(contention.fraction(), [f'the bridge did not run: {probe.last_diag()}'], '')
+            _not_running(probe, contention, 'the bridge did not run')
         time.sleep(0.2)
         t0 = time.monotonic()
         procs.kill('emulator')
@@ -959,12 +1031,13 @@ def test_lossy_link_stays_stable_and_counts_the_drops(tmp_path):
     contention = Contention(procs)
     try:
         _start_connected_loop(procs, graph, ports)
-        # sequence numbers start 3000 below 2**32: they wrap 3 s into the run
+        # sequence numbers start 3 s of frames below 2**32: they wrap 3 s into the run
         procs.emulator('emulator', '--bind', f'127.0.0.1:{ports[1]}', '--bridge', f'127.0.0.1:{ports[0]}',
-                       '--params', PAPER, '--params', HARDWARE, '--scenario', 'step_60mm',
+                       '--params', PAPER, '--params', HARDWARE, '--params', _rate_overlay(str(tmp_path)),
+                       '--scenario', 'step_60mm',
                        '--drop', '0.05', '--corrupt', '0.01', '--duplicate', '0.01', '--seed', '5',
                        '--inject-on', 'tx',
-                       '--seq-start', str(2**32 - 3000), rt=True)
+                       '--seq-start', str(2**32 - int(3 * HIL_RATE_HZ)), rt=True)
         probe = graph.probe
         t_end = 4.6
         ok = _wait(lambda: probe.last_t[c.STATE] >= t_end, 30.0, 0.1)

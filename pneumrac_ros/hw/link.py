@@ -11,6 +11,7 @@ SAFE commands go out instead. Next to the node's process runs the
 this loop stops running. No rclpy here.
 """
 
+import collections
 import math
 import select
 import socket
@@ -48,17 +49,22 @@ class HostLink:
     """The host's side of the protocol: frames in, state out, commands out, safety.
 
     ``params``: the hardware_bridge parameters (a dict updated in place by live changes).
-    ``publish(values)`` gets each state (t, x, xdot, xddot, pa, pb); ``log(severity,
-    text)`` each log line; ``beat()`` is called on every loop iteration (the monitor's
-    heartbeat). ``serve(lock, running)`` is the loop of the node's safety thread; the
+    ``publish(values)`` gets each state (t, x, xdot, xddot, pa, pb); ``published()`` is
+    called once after the frames read in one go gave states (a backlog that queued while
+    this thread could not run goes out as one batch, whose newest state the loop acts on);
+    ``log(severity, text)`` each log line; ``beat()`` is called on every loop iteration
+    (the monitor's heartbeat). ``serve(lock, running)`` is the loop of the node's safety thread; the
     other entry points (``command``, ``clear``, ``snapshot``, ``monitor_took_over``) are
     called with ``lock`` held.
     """
 
-    def __init__(self, params, publish, log, beat=lambda: None, clock=time.monotonic):
+    def __init__(self, params, publish, log, beat=lambda: None, clock=time.monotonic,
+                 published=lambda: None):
         p = params
         self.p = p
         self.publish = publish
+        self.published = published
+        self._states_out = 0             # states published since the last published()
         self.log_line = log
         self.beat = beat
         self.clock = clock
@@ -103,7 +109,8 @@ class HostLink:
         self._next_beat = 0.0
         self._last_loop = None
         self._last_state = None
-        self._running_since = math.inf   # when the state last became 'running'
+        # (time, state) of the latest transitions: the state when a stall began (_state_at)
+        self._transitions = collections.deque(maxlen=16)
         self.changed = True              # something the diagnostics should show at once
         self._log_last = {}
 
@@ -117,6 +124,9 @@ class HostLink:
                     now = self.clock()
                     if readable:
                         self._drain(now)
+                        if self._states_out:
+                            self._states_out = 0
+                            self.published()
                     self._tick(now)
                 self.beat()
         finally:
@@ -217,6 +227,7 @@ class HostLink:
         else:
             self._hold_at_null(now, t, xdot)
         self.publish((t, x, xdot, xddot, pa, pb))
+        self._states_out += 1
         self._transition(now)
 
     # ------------------------------------------------------------------ commands -> device
@@ -284,7 +295,7 @@ class HostLink:
         self.takeovers += 1
         # running when the stall began (the report comes a beat later, by when the first
         # valve command may have started the loop: that start was after the stall)
-        if self._last_state == 'running' and self._running_since <= now - stalled_s:
+        if self._state_at(now - stalled_s) == 'running':
             self._announce(now, self.sup.internal(
                 f'the bridge process stalled for {stalled_s:.3f} s and its monitor commanded SAFE'))
 
@@ -304,14 +315,17 @@ class HostLink:
     def _tick(self, now):
         if self._last_loop is not None and now - self._last_loop > self.p['sensor_timeout_s']:
             # this loop runs every tick_s: a gap this long means the process was not running it;
-            # a fault if the controllers were driving the valve when it began. Not if they
-            # started during it: then the valve was safe until their first command, which
-            # this process's other thread passed on (it was running), and the watchdogs
-            # below judge the samples and commands from here on. (In the composed process
-            # this thread missed 65-74 ms at start-up, just as the first commands came, in
-            # 3 of 3 HIL runs one day: each was a fault before the loop had moved the axis.)
+            # a fault if the controllers were driving the valve when it began (the state at
+            # the last tick before it). Not if they started during it: then the valve was
+            # safe until their first command, which this process's other thread passed on
+            # (it was running), and the watchdogs below judge the samples and commands from
+            # here on. (In the composed process this thread missed 65-74 ms at start-up, just
+            # as the first commands came, in 3 of 3 HIL runs one day: each was a fault before
+            # the loop had moved the axis.) Not the state now: after a stall of the whole
+            # process the other thread may pass a command first, with the samples stale
+            # ('waiting'), and this thread's first frame makes it 'running' again.
             self.stalls += 1
-            if self._last_state == 'running' and self._running_since <= self._last_loop:
+            if self._state_at(self._last_loop) == 'running':
                 self._announce(now, self.sup.internal(f'the safety loop stalled for '
                                                       f'{now - self._last_loop:.3f} s'))
         self._last_loop = now
@@ -345,11 +359,18 @@ class HostLink:
             self._send_safe(now)
         self._last_state = state
         self.changed = True
+        self._transitions.append((now, state))
         if state == 'running':
-            self._running_since = now
             self._log('info', 'running: valve commands pass to the device')
         elif state == 'waiting':
             self._log('warning', f'safe state: waiting for {self.sup.waiting_for(now)}')
+
+    def _state_at(self, t):
+        """The state at time ``t`` (as of the transitions kept), None before the first."""
+        for when, state in reversed(self._transitions):
+            if when <= t:
+                return state
+        return None
 
     # ------------------------------------------------------------------ diagnostics
     def snapshot(self, now):

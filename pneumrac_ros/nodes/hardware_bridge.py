@@ -80,7 +80,8 @@ class HardwareBridge(Node):
         self.joints = io.JointStates(self, p['joint_name'], p['joint_state_rate_hz'], p['rate_hz'],
                                      p['area_a'], p['area_b'], p['atmospheric_pressure'])
         try:
-            self.link = HostLink(self.values, self._publish_state, self._log_line, self._beat)
+            self.link = HostLink(self.values, self._publish_state, self._log_line, self._beat,
+                                 published=self._hand_over.trigger)
         except ValueError as exc:
             name, _, rule = str(exc).partition(': ')
             raise ParameterError(name, rule) from None
@@ -162,9 +163,12 @@ class HardwareBridge(Node):
 
     # ------------------------------------------------------------------ link callbacks
     def _publish_state(self, values):
-        """Called by the safety thread for each state: handed over to the executor."""
+        """Called by the safety thread for each state: handed over to the executor once the
+        frames it read in one go are done (``published``). At start-up this process's other
+        work kept the thread from reading for up to 65 ms; handed over one by one, the
+        backlog's oldest states reached the controllers first, and their next state was
+        65 ms later (valve commands 1.5-2.7 V off null at a take-over)."""
         self._states.append(values)
-        self._hand_over.trigger()
 
     def _publish_states(self):
         """Every state handed over goes out; the loop in this process computes on the newest
