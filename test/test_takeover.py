@@ -256,7 +256,11 @@ def test_composed_loop_takes_over_a_streaming_device_without_a_jump(ros_domain, 
     # behind the model at worst); the step it replaces gave 13 mm
     assert np.abs(mstate[mstate[:, 0] < ref[0, 0] + 1.0, 4]).max() < 0.002, \
         'the model-following error of the take-over'
-    assert np.abs(valve[:10, 2] - 5.0).max() < 0.5, 'the first valve commands are not near null'
+    # the new controllers' first commands hold the axis where it stands: those of the first
+    # 20 ms of the device's time (a start-up stall of the process, 20-140 ms here, may leave
+    # only the first: the commands after it answer the approach, already under way)
+    first = valve[valve[:, 0] < valve[0, 0] + 0.02, 2]
+    assert np.abs(first - 5.0).max() < 0.5, f'the first valve commands are not near null: {first}'
     assert np.abs(ref[(ref[:, 0] > ref[0, 0] + 0.95) & (ref[:, 0] < ref[0, 0] + 1.3), 1] + 0.03).max() < 1e-9
 
 
