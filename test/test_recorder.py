@@ -458,22 +458,16 @@ def test_sigkill_then_repair_keeps_all_but_the_last_second(run, key, capsys):
 # ----------------------------------------------------------------------------- in process
 
 @pytest.mark.ros
-@pytest.mark.parametrize('writer_thread', [False, True])
-def test_make_recorder_in_process(context, tmp_path, writer_thread):
-    """The bring-up hook: a recorder node in the loop's own context and executor; with
-    ``writer_thread`` (realtime in the loop's process) its callbacks only queue, and its
-    thread writes (before the bag is closed) and flushes."""
+def test_make_recorder_in_process(context, tmp_path):
+    """The bring-up hook: a recorder node in the loop's own context and executor."""
     from rclpy.experimental import EventsExecutor
     from rclpy.node import Node
-    from rclpy.parameter import Parameter
 
     from pneumrac_ros.nodes import io
     from pneumrac_ros.nodes.bag_recorder import make_recorder
 
     path = tmp_path / 'inproc'
-    recorder = make_recorder(context, path, topics=['pneumrac/state', 'pneumrac/reference'],
-                             parameter_overrides=[Parameter('writer_thread', value=writer_thread)])
-    assert (recorder._writer is not None) == writer_thread
+    recorder = make_recorder(context, path, topics=['pneumrac/state', 'pneumrac/reference'])
     talker = Node('talker', context=context)
     pub = talker.create_publisher(Float64MultiArray, 'pneumrac/state', io.STATE_QOS)
     # a reference publisher: the recorder subscribes to the state once it hears the loop
@@ -488,13 +482,6 @@ def test_make_recorder_in_process(context, tmp_path, writer_thread):
             msg.data = [k * 1e-3, float(k), 0.0, 0.0, 1e5, 1e5]
             pub.publish(msg)
             executor.spin_once(timeout_sec=0.0)
-        if writer_thread:
-            # every message received is written by the thread, the bag still open
-            spin_until(executor, lambda: recorder.received[c.STATE] == 500, 10.0, 'the messages')
-            deadline = time.monotonic() + 10.0
-            while recorder.bag.counts.get(c.STATE, 0) < 500 and time.monotonic() < deadline:
-                time.sleep(0.01)
-            assert recorder.bag.counts.get(c.STATE) == 500 and recorder.bag.is_open
         counts = recorder.close()                # takes what is still queued
     finally:
         executor.shutdown()

@@ -619,11 +619,6 @@ BAG_RECORDER_PARAMS = [
     _p('flush_period_s', 0.5, 'Every this long the buffered messages are handed to the storage file '
        '(MCAP chunk closed, sqlite3 transaction committed): a SIGKILL loses at most this much, '
        'and `pneumrac bag repair` recovers the rest', 's', lo=0.01, hi=1.0, read_only=True),
-    _p('writer_thread', False, 'Write to the storage file from a thread of its own: the '
-       'subscriptions\' callbacks only queue the bytes. A recorder in the loop\'s own process '
-       '(pneumrac bringup, axis) sets it in realtime timing, so the loop\'s thread never waits '
-       'for a write or a flush; in a process of its own false (written in the callback)', '',
-       read_only=True),
     _p('max_bag_duration', 0.0, 'Start a new storage file when the current one spans this much '
        'receive time (ros2 bag record --max-bag-duration); 0: no split by duration', 's',
        lo=0.0, read_only=True),

@@ -167,10 +167,6 @@ def _recorder(context, bag, params, force_target, realtime, node_kwargs):
     kw = dict(node_kwargs or {})
     overrides = list(kw.pop('parameter_overrides', []))
     overrides.append(Parameter('mode', value='realtime' if realtime else 'lockstep'))
-    # in realtime the loop's thread must not wait for the bag: in the callbacks, the first
-    # message of each topic (its connection's records) took 3-7 ms, about 25 ms in all at
-    # the start of a run, and each flush 3-5 ms every flush_period_s (docs/recording.md)
-    overrides.append(Parameter('writer_thread', value=bool(realtime)))
     from .bag_recorder import default_path
     return make_recorder(context, bag or default_path(), topics=topics + [PARAMETER_EVENTS],
                          parameter_overrides=overrides, **kw)

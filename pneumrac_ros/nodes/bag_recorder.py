@@ -13,7 +13,6 @@ recorder starts when it hears the whole loop; in realtime everything at once.
 docs/recording.md has the details (QoS, start-up, storage, what it needs of rosbags).
 """
 
-import collections
 import datetime
 import importlib
 import json
@@ -22,7 +21,6 @@ import shutil
 import sqlite3
 import struct
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -58,10 +56,6 @@ PLANT_TOPICS = (c.STATE, c.PLANT_TRUTH)
 #: Published by the loop's other nodes, which are up before a lockstep plant's first step.
 LOOP_TOPICS = tuple(t for t in c.TOPICS if t not in PLANT_TOPICS)
 LOOP_CHECK_S = 0.05
-#: How often the writer thread (``writer_thread``) takes what the callbacks queued: short
-#: batches (about 40 messages of the loop's topics, under 1 ms of the interpreter) so the
-#: loop's thread, which wants the interpreter back at once, waits little.
-WRITER_PERIOD_S = 0.005
 
 
 def parse_topics(text):
@@ -114,9 +108,6 @@ class BagRecorder(Node):
             self._build()
         except BaseException:
             # a recorder that cannot start leaves nothing behind: no node, no bag folder
-            if getattr(self, '_writer', None) is not None and self._writer.is_alive():
-                self._stop_writer.set()
-                self._writer.join()
             if self.bag is not None and self.bag.is_open:
                 self.bag.abort()
                 shutil.rmtree(self.path, ignore_errors=True)
@@ -138,13 +129,6 @@ class BagRecorder(Node):
         self.subs = {}               # bag topic -> subscription
         self.pending = {}            # bag topic -> name to subscribe, type not known yet
         self._clock = self.get_clock()
-        self._queue = None           # writer_thread: (topic, bytes, stamp) for the writer thread
-        self._writer = None
-        if p['writer_thread']:
-            self._queue = collections.deque()
-            self._stop_writer = threading.Event()
-            self._writer = threading.Thread(target=self._write_queued_loop, name='bag_writer',
-                                            daemon=True)
         recorded = {bag_topic(name) for name in names}
         # Realtime: every topic at once (the plant, waiting for its state subscribers, starts
         # the run only when this recorder is one of them, so the bag holds it from its first
@@ -168,10 +152,7 @@ class BagRecorder(Node):
         if self.deferred:
             self._loop_t0 = time.monotonic()
             self._loop_wait = self.create_timer(LOOP_CHECK_S, self._check_loop, clock=_steady())
-        if self._writer is not None:
-            self._writer.start()
-        else:
-            self.create_timer(p['flush_period_s'], self.flush, clock=_steady())
+        self.create_timer(p['flush_period_s'], self.flush, clock=_steady())
         self._discovery = None
         if self.pending:
             self._discovery = self.create_timer(DISCOVERY_PERIOD_S, self._discover, clock=_steady())
@@ -184,9 +165,8 @@ class BagRecorder(Node):
         if self.deferred:
             waiting += (f'; {", ".join(self.deferred)} once the loop\'s other topics have '
                         f"publishers (at most wait_for_loop_s = {p['wait_for_loop_s']:g} s)")
-        thread = ', written from a thread of its own' if self._writer is not None else ''
         log.info(f"recording {len(self.subs)} topics to {self.path} ({p['storage']}, flush every "
-                 f"{p['flush_period_s']:g} s{thread}){waiting}")
+                 f"{p['flush_period_s']:g} s){waiting}")
 
     # ------------------------------------------------------------------ subscriptions
     def _qos(self, topic, name):
@@ -228,7 +208,6 @@ class BagRecorder(Node):
         n = len(c.FIELDS.get(topic, ()))
         last_t = self.last_t
         unpack = struct.Struct('<d').unpack_from
-        queue = self._queue
 
         def on_message(data):
             if not bag.is_open:
@@ -236,37 +215,11 @@ class BagRecorder(Node):
             received[topic] += 1
             if n and len(data) >= 8 * n:
                 last_t[topic] = unpack(data, len(data) - 8 * n)[0]
-            if queue is not None:
-                queue.append((topic, data, clock.now().nanoseconds))
-                return
-            self._write(topic, data, clock.now().nanoseconds)
-        return on_message
-
-    def _write(self, topic, data, stamp_ns):
-        try:
-            self.bag.write(topic, data, stamp_ns)
-        except (BagError, OSError, sqlite3.Error) as exc:
-            self._write_failed(topic, exc)
-
-    def _write_queued(self):
-        """Write what the callbacks queued (deque: appended by them, popped here)."""
-        queue = self._queue
-        while queue:
-            self._write(*queue.popleft())
-
-    def _write_queued_loop(self):
-        """The writer thread: the queue every WRITER_PERIOD_S, a flush every flush_period_s."""
-        period = self.params['flush_period_s']
-        next_flush = time.monotonic() + period
-        while not self._stop_writer.wait(WRITER_PERIOD_S):
             try:
-                self._write_queued()
-                if time.monotonic() >= next_flush:
-                    next_flush += period
-                    self.flush()
-            except Exception as exc:   # noqa: BLE001 -- a thread that dies would lose the rest
-                self.get_logger().error(f'{self.path}: writer thread: {bags.one_line(exc)}',
-                                        throttle_duration_sec=5.0)
+                bag.write(topic, data, clock.now().nanoseconds)
+            except (BagError, OSError, sqlite3.Error) as exc:
+                self._write_failed(topic, exc)
+        return on_message
 
     def latest(self, topic):
         """Sample time of the last message of contract ``topic`` received (-inf: none yet)."""
@@ -331,15 +284,6 @@ class BagRecorder(Node):
             self.get_logger().error(f'{self.path}: flush failed: {bags.one_line(exc)}',
                                     throttle_duration_sec=5.0)
 
-    def _stop_writer_thread(self):
-        """End the writer thread, then write what it left in the queue (from this thread)."""
-        if self._writer is None:
-            return
-        self._stop_writer.set()
-        self._writer.join()
-        self._writer = None
-        self._write_queued()
-
     def _drain(self):
         """Write what the middleware still holds for the subscriptions (taken, not spun)."""
         for topic, sub in self.subs.items():
@@ -359,9 +303,7 @@ class BagRecorder(Node):
         if self.closed:
             return dict(self.received)
         self.closed = True
-        self._stop_writer_thread()
         self._drain()
-        self._write_queued()
         log = self.get_logger()
         try:
             self.bag.close()
