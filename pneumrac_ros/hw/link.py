@@ -53,9 +53,9 @@ class HostLink:
     called once after the frames read in one go gave states (a backlog that queued while
     this thread could not run goes out as one batch, whose newest state the loop acts on);
     ``log(severity, text)`` each log line; ``beat()`` is called on every loop iteration
-    (the monitor's heartbeat). ``serve(lock, running)`` is the loop of the node's safety thread; the
-    other entry points (``command``, ``clear``, ``snapshot``, ``monitor_took_over``) are
-    called with ``lock`` held.
+    (the monitor's heartbeat). ``serve(lock, running)`` is the loop of the node's safety
+    thread; the other entry points (``command``, ``clear``, ``snapshot``,
+    ``monitor_took_over``) are called with ``lock`` held.
     """
 
     def __init__(self, params, publish, log, beat=lambda: None, clock=time.monotonic,
