@@ -340,7 +340,8 @@ CONTROLLER_ARGS = ['--params-file', PAPER, '--params-file', STEP, '--params-file
 #: reference_generator 16 % of a CPU), and the test's own process, which must run to
 #: judge the loop (its probe stands in for the controllers, stamps their commands, counts
 #: the samples), fell behind whenever anything else ran: probes seconds behind the state,
-#: unanswered service calls, lost samples (4 of 5 runs of this module failed one day).
+#: unanswered service calls, lost samples (6 of 6 runs of this module with test_takeover
+#: and test_axis_composed failed a test one day).
 #: At 500 Hz the loop takes half of that; the watchdogs, the faults and the safe state
 #: under test do not depend on the rate, and the steps settle as well (0.009-0.011 mm).
 #: The 1 kHz loop of processes is measured by benchmarks/hil_loop.py and ros_loop.py.
