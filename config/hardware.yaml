@@ -66,3 +66,16 @@
 # some plants of the README's tolerance table (benchmarks/robustness.py): on a real axis the
 # desired force's rate comes from the reference model alone.
     fd_dot_acceleration: false
+# Friction: the estimates start from the model's friction (paper.yaml's plant: F_v 20 N s/m,
+# F_c 3.6 / 3.0 N) instead of zero, F_v^ learns 3x faster than Table 3's gamma1, and while
+# the reference moves the friction terms take the model's velocity (desired compensation):
+# with 2-5 ms of sensing and valve lag the measured velocity turns a few ms after the
+# model at a reversal, and its noise (~4 mm/s) no longer enters fd through F_v^ x'. On
+# the tolerance plants (benchmarks/robustness.py, seeds 1 and 2) the 1 Hz sine's error
+# under 0.6 mm on 50 and 48 of 50 (28 and 20 without these three; no one of them alone
+# does much, see the README). `pneumrac identify` writes the start values of an axis.
+    friction_regressor: model
+    fv_hat0: 20.0
+    fcpos_hat0: 3.6
+    fcneg_hat0: 3.0
+    gamma1: 30000.0

@@ -651,6 +651,46 @@ def test_fd_dot_without_the_measured_acceleration():
     assert fd_dot(True, 0.0) == fd_dot(False, 0.0)
 
 
+def test_the_model_regressor_takes_the_friction_terms_from_the_models_velocity():
+    """friction_regressor 'model' (desired compensation): while the model moves on a
+    moving reference, the Coulomb direction and the viscous term of Eq. 20 come from xm',
+    not from the measured x' (here of the opposite sign, as just after a reversal with the
+    loop's lag); in a hold the viscous term still takes xm' (zero at rest: the velocity
+    noise no longer enters fd), the Coulomb direction the at-rest rules; Eq. 36 learns
+    F_v^ along xm'."""
+    def ramp(reg, xdot, **over):
+        values = dict(friction_regressor=reg, fv_hat0=20.0, fcpos_hat0=4.0, fcneg_hat0=5.0,
+                      gamma1=0.0, gamma2=0.0, gamma3=0.0)
+        c = MracController(mrac_params(**dict(values, **over)))
+        c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+        for k in range(1, 51):
+            out = c.step(1e-3, 0.0, xdot, 0.0, 1e-4 * k)      # r runs at 0.1 m/s
+        return c, out
+    _, model = ramp('model', -0.05)
+    _, measured = ramp('measured', -0.05)
+    assert model.xm_dot > 0.01 and (model.e, model.e_dot) == (measured.e, measured.e_dot)
+    # +F_cpos^ + F_v^ xm' against -F_cneg^ + F_v^ x'
+    assert model.fd - measured.fd == pytest.approx(20.0 * (model.xm_dot + 0.05) + 4.0 + 5.0)
+
+    def hold(reg, xdot):
+        c = MracController(mrac_params(friction_regressor=reg, fv_hat0=20.0, fcpos_hat0=4.0,
+                                       fcneg_hat0=5.0, gamma1=0.0, gamma2=0.0, gamma3=0.0))
+        c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+        for _ in range(20):
+            c.step(1e-3, -1e-4, 0.0, 0.0, 0.0)
+        return c.step(1e-3, -1e-4, xdot, 0.0, 0.0).fd
+    # 8 mm/s of velocity noise moves fd by M kv e' only, and by F_v^ x' more when measured
+    assert hold('model', 0.004) - hold('model', -0.004) == pytest.approx(-1.05 * 200.0 * 0.008)
+    assert (hold('measured', 0.004) - hold('measured', -0.004)
+            == pytest.approx((20.0 - 1.05 * 200.0) * 0.008))
+
+    c, _ = ramp('model', -0.05, gamma1=1.0e4)
+    before = c.fv_hat
+    out = c.step(1e-3, 0.0, -0.05, 0.0, 51e-4)
+    assert c.fv_hat - before == pytest.approx(1.0e4 * out.xm_dot * 1e-3 * out.e1 / 1.05)
+    assert c.fv_hat - before > 0.0          # x' < 0 would have taken it the other way
+
+
 def test_dissipative_projection_is_gamma_weighted():
     """The nearest point of the half-plane mean >= fc_mean_min in the metric of Eq. 30: with
     gamma2 = 3 gamma3 F_cpos^ moves three times as far; the mean lands on the bound."""

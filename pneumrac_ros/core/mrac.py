@@ -52,6 +52,12 @@ Variants (parameter ``variant``):
   * ``fd_dot_acceleration``: whether fd_dot, the force law's feed-forward, carries the
     measured acceleration (on by default, as the derivative of Eq. 20; config/hardware.yaml
     turns it off: with 1-3 ms of loop delay it feeds a 40 Hz limit cycle of the force loop);
+  * ``friction_regressor``: the velocity of the friction terms (H of Eq. 20 and 36):
+    'measured' (default) as the paper, or 'model' (desired compensation, after Sadegh
+    and Horowitz): the viscous term always on the model's xm', and while the reference
+    moves the Coulomb direction from the sign of xm' too, so it turns with the model at a
+    reversal rather than after the lagged, noisy measured velocity (config/hardware.yaml);
+    in a hold the Coulomb direction keeps the at-rest rules;
   * ``freeze_adaptation`` (and a hold the node uses while its input is stale).
 - ``coulomb_model = symmetric``: one Coulomb parameter Fc^ sgn(x') (adapted with
   gamma2), the ablation of section 4; it is reported in both fcpos_hat and
@@ -128,6 +134,7 @@ class MracParams:
     rest_integral_release: bool
     rest_exit_time: float
     fd_dot_acceleration: bool
+    friction_regressor: str
     extended: bool = field(init=False)
     symmetric: bool = field(init=False)
     weight: float = field(init=False)
@@ -316,16 +323,24 @@ class MracController:
         e1 = ed + p.eta * e
         if p.extended:
             self._update_moving(dt, xdot, xmd, r_held)
-        s1, s2 = self.regressor(xdot, e, self.moving)
+        # the velocity of the friction regressor: the measured one, or the model's
+        # (friction_regressor 'model', desired compensation; the Coulomb direction from it
+        # only while the reference moves, in a hold from the at-rest rules)
+        desired = p.extended and p.friction_regressor == 'model'
+        v_reg = xmd if desired else xdot
+        if desired and not r_held and abs(xmd) >= p.rest_velocity:
+            s1, s2 = (1.0, 0.0) if xmd > 0.0 else (0.0, -1.0)
+        else:
+            s1, s2 = self.regressor(xdot, e, self.moving)
         # (the adaptation's gate stays on the raw velocity: held for the first
         # rest_exit_time of every move too, the estimates learn worse: nominal step_60mm
         # 0.034 mm instead of 0.015)
         at_rest = p.extended and abs(xdot) < p.rest_velocity
         symmetric = p.symmetric
         if symmetric:
-            friction = self.fv_hat * xdot + self.fcpos_hat * (s1 + s2)
+            friction = self.fv_hat * v_reg + self.fcpos_hat * (s1 + s2)
         else:
-            friction = self.fv_hat * xdot + self.fcpos_hat * s1 + self.fcneg_hat * s2
+            friction = self.fv_hat * v_reg + self.fcpos_hat * s1 + self.fcneg_hat * s2
         if p.extended:
             self._integrate_at_rest(dt, self.moving, xmd, e)
             if (self.gate_armed and self.tracker is None and abs(r - xm) <= p.adapt_error_max
@@ -341,7 +356,7 @@ class MracController:
                          self.fv_hat, self.fcpos_hat,
                          self.fcpos_hat if symmetric else self.fcneg_hat)
         if not at_rest:
-            self._adapt(dt, xdot, s1, s2, e, e1, xmd)
+            self._adapt(dt, v_reg, s1, s2, e, e1, xmd)
         elif p.adapt_at_rest and r_held:
             # At rest the measured velocity is sensor noise: in e1 = e' + eta e it is all of
             # e' (e' = -x' with the model at rest), and x' e1 ~ -x'^2 would drag F_v^ down.

@@ -475,6 +475,13 @@ MRAC_PARAMS = [
        "derivative of Eq. 20 does; false: the reference model's terms only, so the force law "
        'does not differentiate a lagged, noisy acceleration (a 40 Hz limit cycle of the force '
        'loop with 2-3 ms of loop delay)', ''),
+    _p('friction_regressor', 'measured', "Extended: the velocity of the friction terms of Eq. 20 "
+       "and Eq. 36. 'measured': the measured x', as the paper; 'model' (desired compensation): "
+       "the viscous term on the model's xm', and while the reference moves (and |xm'| >= "
+       'rest_velocity) the Coulomb direction from the sign of xm\' too, free of the sensor '
+       "noise and of the loop's lag (the Coulomb term turns with the model at a reversal, not "
+       'a few ms after the piston); in a hold the at-rest rules set the Coulomb direction '
+       'either way', '', choices=('measured', 'model')),
 ]
 
 REFERENCE_PARAMS = [
