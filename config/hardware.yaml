@@ -79,3 +79,12 @@
     fcpos_hat0: 3.6
     fcneg_hat0: 3.0
     gamma1: 30000.0
+# Holds: a 7 N, 100 Hz dither in the desired force while the reference stands still keeps
+# the seals from sticking (the piston creeps onto the target instead of slipping past it
+# from stiction), and the at-rest friction direction takes e through a 5 ms low-pass
+# (without it the steep at-rest term rings at ~40 Hz where the friction yields in
+# pre-sliding). Tolerance plants (seed 1): step holds < 0.05 mm on 50 of 50 and no draw
+# hunting, against 44 of 50 and 5 (README, "How the figures hold on other plants").
+    rest_dither_amplitude: 7.0
+    rest_dither_frequency: 100.0
+    rest_error_filter: 0.005

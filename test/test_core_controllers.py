@@ -691,6 +691,53 @@ def test_the_model_regressor_takes_the_friction_terms_from_the_models_velocity()
     assert c.fv_hat - before > 0.0          # x' < 0 would have taken it the other way
 
 
+def test_rest_error_filter_low_passes_the_at_rest_friction_direction():
+    """rest_error_filter tau: the at-rest friction direction s = sat(e_f / rest_error) takes
+    e through a first-order low-pass, e_f(k) = e_f(k-1) + (e - e_f(k-1)) dt / tau; the
+    rest of the law still sees e itself (M kp e)."""
+    def held(tau):
+        c = MracController(mrac_params(rest_error_filter=tau, fcpos_hat0=4.0, fcneg_hat0=5.0,
+                                       gamma1=0.0, gamma2=0.0, gamma3=0.0,
+                                       rest_integral_gain=0.0))
+        c.step(0.0, 0.0, 0.0, 0.0, 0.0)
+        return c, [c.step(1e-3, -3e-4, 0.0, 0.0, 0.0).fd for _ in range(40)]
+    _, plain = held(0.0)
+    c, filtered = held(0.005)
+    ef = 0.0
+    for k, (fd_plain, fd_filtered) in enumerate(zip(plain, filtered)):
+        ef += (3e-4 - ef) * 0.2
+        s = min(1.0, ef / 2e-4)
+        friction = 4.0 * 0.5 * (1.0 + s) - 5.0 * 0.5 * (1.0 - s)
+        # without the filter the direction is at +F_cpos^ (e = 0.3 mm > rest_error) at once
+        assert fd_filtered - fd_plain == pytest.approx(friction - 4.0, abs=1e-9), k
+    assert filtered[0] < plain[0] - 3.0 and filtered[-1] == pytest.approx(plain[-1])
+    assert c.e_filtered == pytest.approx(3e-4 * (1.0 - 0.8 ** 40))
+
+
+def test_rest_dither_only_in_a_hold_from_zero_and_not_in_fd_dot():
+    """rest_dither_amplitude A at rest_dither_frequency f: fd gains A sin(2 pi f t), t from
+    the start of the hold (the reference standing still, the model at rest), nothing while
+    the reference moves, and again from zero at the next hold; fd_dot does not carry it,
+    and nothing else of the law changes."""
+    def run(amplitude):
+        c = MracController(mrac_params(rest_dither_amplitude=amplitude,
+                                       rest_dither_frequency=100.0, gamma1=0.0, gamma2=0.0,
+                                       gamma3=0.0))
+        out = [c.step(0.0, 0.0, 0.0, 0.0, 0.0)]
+        refs = [0.0] * 8 + [1e-5 * k for k in range(1, 6)] + [5e-5] * 8
+        out += [c.step(1e-3, 0.0, 0.0, 0.0, r) for r in refs]
+        return out
+    plain, dithered = run(0.0), run(3.0)
+    added = [d.fd - p.fd for p, d in zip(plain, dithered)]
+    assert all(d.fd_dot == p.fd_dot and d.e == p.e for p, d in zip(plain, dithered))
+    expected = [0.0] + [3.0 * math.sin(2.0 * math.pi * 100.0 * 1e-3 * k) for k in range(1, 9)]
+    assert added[:9] == pytest.approx(expected, abs=1e-12)
+    assert added[9:14] == [0.0] * 5           # the reference moving: no dither
+    # the model still moves after the reference stops: the dither waits for it to rest
+    rest = [k for k in range(14, 22) if abs(dithered[k].xm_dot) < 0.01]
+    assert rest and added[rest[0]] == pytest.approx(3.0 * math.sin(2.0 * math.pi * 0.1))
+
+
 def test_dissipative_projection_is_gamma_weighted():
     """The nearest point of the half-plane mean >= fc_mean_min in the metric of Eq. 30: with
     gamma2 = 3 gamma3 F_cpos^ moves three times as far; the mean lands on the bound."""

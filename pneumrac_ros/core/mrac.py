@@ -126,6 +126,9 @@ class MracParams:
     rest_integral_gain: float
     rest_integral_reset: bool
     rest_integral_limit: float
+    rest_error_filter: float
+    rest_dither_amplitude: float
+    rest_dither_frequency: float
     takeover_velocity: float
     takeover_acceleration: float
     takeover_tolerance: float
@@ -245,6 +248,8 @@ class MracController:
         self.gate_armed = False      # adapt_gate 'step': a step's transient is under way
         self.last: MracOutput | None = None
         self.tracker: Tracker | None = None   # the take-over's reference until it is on r
+        self.e_filtered: float | None = None  # rest_error_filter: e low-passed, m
+        self.dither_phase = 0.0      # rest_dither_*: s into the present hold
 
     def reset_estimates(self) -> None:
         """Estimates back to fv_hat0, fcpos_hat0, fcneg_hat0 (N*s/m, N, N)."""
@@ -326,12 +331,13 @@ class MracController:
         # the velocity of the friction regressor: the measured one, or the model's
         # (friction_regressor 'model', desired compensation; the Coulomb direction from it
         # only while the reference moves, in a hold from the at-rest rules)
+        e_rest = self._rest_error_input(dt, e) if p.extended else e
         desired = p.extended and p.friction_regressor == 'model'
         v_reg = xmd if desired else xdot
         if desired and not r_held and abs(xmd) >= p.rest_velocity:
             s1, s2 = (1.0, 0.0) if xmd > 0.0 else (0.0, -1.0)
         else:
-            s1, s2 = self.regressor(xdot, e, self.moving)
+            s1, s2 = self.regressor(xdot, e_rest, self.moving)
         # (the adaptation's gate stays on the raw velocity: held for the first
         # rest_exit_time of every move too, the estimates learn worse: nominal step_60mm
         # 0.034 mm instead of 0.015)
@@ -347,6 +353,8 @@ class MracController:
                     and abs(xmd) < p.rest_velocity):
                 self.gate_armed = False   # the model has arrived on r and come to rest
         fd = mass * (xmdd + p.kv * ed + p.kp * e) - p.weight + friction + self.integral
+        if p.extended and p.rest_dither_amplitude > 0.0:
+            fd += self._dither(dt, r_held and abs(xmd) < p.rest_velocity)
         jerk = m.jerk(r_dot, xmdd)
         if p.extended and not p.fd_dot_acceleration:
             fd_dot = mass * (jerk + p.kv * xmdd + p.kp * ed)
@@ -369,6 +377,31 @@ class MracController:
             self._adapt(dt, 0.0, s1, s2, e, p.eta * e, xmd, at_rest=True)
         self.last = out
         return out
+
+    def _rest_error_input(self, dt: float, e: float) -> float:
+        """The error (m) the at-rest friction direction takes: e, or with
+        ``rest_error_filter`` e through a first-order low-pass of that time constant (its
+        state follows e on every step, so it is current whenever the piston comes to rest).
+        The at-rest term F_c^ sat(e / rest_error) is a position feedback some 8x steeper than
+        M kp; on a plant whose friction yields in pre-sliding the loop's 2-5 ms of lag make
+        it ring at ~40 Hz, and a few ms of filter take it out there."""
+        tau = self.config.rest_error_filter
+        if tau <= 0.0:
+            return e
+        ef = self.e_filtered
+        self.e_filtered = ef = e if ef is None else ef + (e - ef) * min(1.0, dt / tau)
+        return ef
+
+    def _dither(self, dt: float, in_hold: bool) -> float:
+        """``rest_dither_amplitude`` sin(2 pi ``rest_dither_frequency`` t), N, with t the time
+        since the present hold began (so it starts from zero); 0 outside a hold."""
+        if not in_hold:
+            self.dither_phase = 0.0
+            return 0.0
+        p = self.config
+        self.dither_phase += dt
+        return p.rest_dither_amplitude * math.sin(2.0 * math.pi * p.rest_dither_frequency
+                                                  * self.dither_phase)
 
     def _update_moving(self, dt: float, xdot: float, xm_dot: float, r_held: bool) -> None:
         """Extended: whether the piston counts as moving this step.

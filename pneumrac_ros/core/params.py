@@ -440,6 +440,20 @@ MRAC_PARAMS = [
     _p('rest_integral_reset', False, 'Extended: restart the at-rest integral from zero when e changes '
        'sign (prevents stick-slip hunting)', ''),
     _p('rest_integral_limit', 20.0, 'Extended: clamp of the at-rest integral (anti-windup)', 'N', lo=0.0),
+    _p('rest_error_filter', 0.0, "Extended: time constant of a first-order low-pass on e for the "
+       "at-rest friction direction s = sat(e / rest_error) (0: none). The at-rest term is a "
+       "steep position feedback (F_c^ / rest_error, some 30 N/mm against M kp's 4 N/mm); with "
+       '2-5 ms of loop lag it rings at ~40 Hz on a plant whose friction yields in pre-sliding '
+       '(LuGre) instead of sticking; a few ms of filter takes its gain out at those '
+       'frequencies and leaves its static push', 's', lo=0.0, hi=1.0),
+    _p('rest_dither_amplitude', 0.0, 'Extended: in a hold (r standing still, the model at rest), a '
+       'sinusoidal dither of this amplitude added to the desired force (0: none): it keeps the '
+       "seals from sticking, so the piston creeps onto the target instead of breaking away from "
+       'stiction in a slip that overshoots it (stick-slip hunting). Not in fd_dot: the force '
+       "loop's own response at rest_dither_frequency sets how much reaches the piston", 'N',
+       lo=0.0, hi=100.0),
+    _p('rest_dither_frequency', 100.0, 'Extended: frequency of the hold dither (rest_dither_amplitude); '
+       'keep it below half the sample rate', 'Hz', lo=0.0, lo_open=True, hi=500.0),
     _p('watchdog_s', 0.1, 'State older than this (wall time) freezes adaptation; a state gap longer than '
        'this (sample time), or no valve command for this long (realtime: the loop is open), makes the '
        'controller take the axis over again when it comes back', 's', lo=0.0, lo_open=True, hi=60.0),
