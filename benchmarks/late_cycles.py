@@ -2,13 +2,14 @@
 
     .venv/bin/python benchmarks/late_cycles.py [--seeds 40] [--scenario step_60mm]
         [--hold-ms 2.5] [--hold-velocity 0.02] [--from-bags BAG ...] [--scale 1]
-        [--delay-samples 1] [--jobs 2]
+        [--delay-samples 1] [--params FILE ...] [--jobs 2]
 
 A loop without real-time priority answers most sensor frames within a millisecond, but
 now and then a cycle comes late: the process was descheduled, and for those samples the
 device keeps applying the last command it got. This benchmark replays such late cycles
 into the offline closed loop (core objects, no ROS; config/paper.yaml, the scenario, then
-config/hardware.yaml, as on a real axis; the plant gets ``--delay-samples`` of transport
+config/hardware.yaml, as on a real axis, and any ``--params`` files after it, e.g.
+config/stiction.yaml; the plant gets ``--delay-samples`` of transport
 delay and a noise seed per run) and runs every seed twice over the same late cycles:
 
 - ``kept``: the plant keeps the last voltage through a late cycle (a device on its own);
@@ -110,8 +111,9 @@ def _job(task):
     from pneumrac_ros.core import runner
     from pneumrac_ros.experiments import tolerances as T
     from pneumrac_ros.experiments.sweep import apply_overrides
-    scenario, seed, table, hold_s, hold_velocity, delay = task
-    files = [P.config_path('paper.yaml'), P.scenario_path(scenario), P.config_path('hardware.yaml')]
+    scenario, seed, table, hold_s, hold_velocity, delay, extra = task
+    files = [P.config_path('paper.yaml'), P.scenario_path(scenario), P.config_path('hardware.yaml'),
+             *extra]
     values = apply_overrides(P.load_params(files), {'plant_sim.noise_seed': seed,
                                                     'plant_sim.transport_delay_samples': delay})
     hook = LateCycles(table, seed, hold_s, hold_velocity)
@@ -143,10 +145,15 @@ def main(argv=None):
     ap.add_argument('--from-bags', nargs='+', metavar='BAG', help='take the late-cycle table from these bags')
     ap.add_argument('--scale', type=float, default=1.0, help='multiply every probability of the table')
     ap.add_argument('--delay-samples', type=float, default=1.0, help="the plant's transport delay")
+    ap.add_argument('--params', nargs='+', default=[], metavar='FILE',
+                    help='params files after config/hardware.yaml (e.g. config/stiction.yaml)')
     ap.add_argument('--jobs', type=int, default=os.cpu_count() or 1)
     args = ap.parse_args(argv)
     if args.seeds < 1 or args.scale < 0 or args.hold_ms <= 0:
         raise SystemExit('--seeds must be >= 1, --scale >= 0, --hold-ms > 0')
+    missing = [f for f in args.params if not os.path.isfile(f)]
+    if missing:
+        raise SystemExit(f'--params: no such file: {", ".join(missing)}')
     table = table_from_bags(args.from_bags) if args.from_bags else MEASURED
     table = tuple((g, p * args.scale) for g, p in table)
     print(f'{args.scenario}, {args.seeds} seeds, transport delay {args.delay_samples:g} samples; late '
@@ -154,7 +161,8 @@ def main(argv=None):
           f'({", ".join(f"{g}: {1000 * p:.3g}" for g, p in table)})')
     t0 = time.perf_counter()
     variants = (('kept', 0.0), ('null at rest', 1e-3 * args.hold_ms))
-    tasks = [(args.scenario, seed, table, hold, args.hold_velocity, args.delay_samples)
+    extra = tuple(os.path.abspath(f) for f in args.params)
+    tasks = [(args.scenario, seed, table, hold, args.hold_velocity, args.delay_samples, extra)
              for _, hold in variants for seed in range(1, args.seeds + 1)]
     with ProcessPoolExecutor(max(1, args.jobs)) as ex:
         results = list(ex.map(_job, tasks))

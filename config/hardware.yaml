@@ -70,21 +70,15 @@
 # F_c 3.6 / 3.0 N) instead of zero, F_v^ learns 3x faster than Table 3's gamma1, and while
 # the reference moves the friction terms take the model's velocity (desired compensation):
 # with 2-5 ms of sensing and valve lag the measured velocity turns a few ms after the
-# model at a reversal, and its noise (~4 mm/s) no longer enters fd through F_v^ x'. On
-# the tolerance plants (benchmarks/robustness.py, seeds 1 and 2) the 1 Hz sine's error
-# under 0.6 mm on 50 and 48 of 50 (28 and 20 without these three; no one of them alone
-# does much, see the README). `pneumrac identify` writes the start values of an axis.
+# model at a reversal. On the tolerance plants (benchmarks/robustness.py, seeds 1-3) the
+# 1 Hz sine's error under 0.6 mm on 50, 47 and 43 of 50 (28, 20 and 21 without these
+# three; the start values do most of it, see the README). `pneumrac identify` writes the
+# start values of an axis.
     friction_regressor: model
     fv_hat0: 20.0
     fcpos_hat0: 3.6
     fcneg_hat0: 3.0
     gamma1: 30000.0
-# Holds: a 7 N, 100 Hz dither in the desired force while the reference stands still keeps
-# the seals from sticking (the piston creeps onto the target instead of slipping past it
-# from stiction), and the at-rest friction direction takes e through a 5 ms low-pass
-# (without it the steep at-rest term rings at ~40 Hz where the friction yields in
-# pre-sliding). Tolerance plants (seed 1): step holds < 0.05 mm on 50 of 50 and no draw
-# hunting, against 44 of 50 and 5 (README, "How the figures hold on other plants").
-    rest_dither_amplitude: 7.0
-    rest_dither_frequency: 100.0
-    rest_error_filter: 0.005
+# Axes whose seals stick hard (2-3 N of break-away excess) hunt in a hold with these
+# settings on some plants; config/stiction.yaml (last) adds a dither for them, on a loop
+# whose cycles are not late (README, "How the figures hold on other plants").

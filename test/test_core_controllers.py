@@ -655,9 +655,8 @@ def test_the_model_regressor_takes_the_friction_terms_from_the_models_velocity()
     """friction_regressor 'model' (desired compensation): while the model moves on a
     moving reference, the Coulomb direction and the viscous term of Eq. 20 come from xm',
     not from the measured x' (here of the opposite sign, as just after a reversal with the
-    loop's lag); in a hold the viscous term still takes xm' (zero at rest: the velocity
-    noise no longer enters fd), the Coulomb direction the at-rest rules; Eq. 36 learns
-    F_v^ along xm'."""
+    loop's lag), and Eq. 36 learns F_v^ along xm'; in a hold (a step's transient and
+    approach included) the law is the measured one's."""
     def ramp(reg, xdot, **over):
         values = dict(friction_regressor=reg, fv_hat0=20.0, fcpos_hat0=4.0, fcneg_hat0=5.0,
                       gamma1=0.0, gamma2=0.0, gamma3=0.0)
@@ -679,10 +678,11 @@ def test_the_model_regressor_takes_the_friction_terms_from_the_models_velocity()
         for _ in range(20):
             c.step(1e-3, -1e-4, 0.0, 0.0, 0.0)
         return c.step(1e-3, -1e-4, xdot, 0.0, 0.0).fd
-    # 8 mm/s of velocity noise moves fd by M kv e' only, and by F_v^ x' more when measured
-    assert hold('model', 0.004) - hold('model', -0.004) == pytest.approx(-1.05 * 200.0 * 0.008)
-    assert (hold('measured', 0.004) - hold('measured', -0.004)
-            == pytest.approx((20.0 - 1.05 * 200.0) * 0.008))
+    # in a hold the two are one law: the measured velocity (at rest, F_v^ x' and M kv e')
+    for xdot in (0.004, -0.004, 0.03):
+        assert hold('model', xdot) == hold('measured', xdot)
+    assert hold('model', 0.004) - hold('model', -0.004) == pytest.approx((20.0 - 1.05 * 200.0)
+                                                                          * 0.008)
 
     c, _ = ramp('model', -0.05, gamma1=1.0e4)
     before = c.fv_hat
@@ -736,6 +736,23 @@ def test_rest_dither_only_in_a_hold_from_zero_and_not_in_fd_dot():
     # the model still moves after the reference stops: the dither waits for it to rest
     rest = [k for k in range(14, 22) if abs(dithered[k].xm_dot) < 0.01]
     assert rest and added[rest[0]] == pytest.approx(3.0 * math.sin(2.0 * math.pi * 0.1))
+
+
+def test_stiction_overlay_turns_the_hold_rules_on_over_the_hardware_file():
+    """config/stiction.yaml, after config/hardware.yaml, sets the dither and the filter and
+    nothing else; config/hardware.yaml alone leaves them off and uses the desired
+    compensation."""
+    base = [P.config_path('paper.yaml'), P.scenario_path('step_60mm'), P.config_path('hardware.yaml')]
+    hw = P.load_params(base)['mrac_controller']
+    st = P.load_params(base + [P.config_path('stiction.yaml')])
+    assert (hw['friction_regressor'], hw['rest_dither_amplitude'], hw['rest_error_filter']) == \
+        ('model', 0.0, 0.0)
+    changed = {k for k, v in st['mrac_controller'].items() if hw[k] != v}
+    assert changed == {'rest_dither_amplitude', 'rest_error_filter'}
+    assert st['mrac_controller']['rest_dither_amplitude'] > 0.0
+    MracController(st['mrac_controller'])          # accepted by the law
+    others = P.load_params(base)
+    assert all(st[n] == others[n] for n in st if n != 'mrac_controller')
 
 
 def test_dissipative_projection_is_gamma_weighted():

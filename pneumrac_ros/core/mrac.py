@@ -54,10 +54,16 @@ Variants (parameter ``variant``):
     turns it off: with 1-3 ms of loop delay it feeds a 40 Hz limit cycle of the force loop);
   * ``friction_regressor``: the velocity of the friction terms (H of Eq. 20 and 36):
     'measured' (default) as the paper, or 'model' (desired compensation, after Sadegh
-    and Horowitz): the viscous term always on the model's xm', and while the reference
-    moves the Coulomb direction from the sign of xm' too, so it turns with the model at a
-    reversal rather than after the lagged, noisy measured velocity (config/hardware.yaml);
-    in a hold the Coulomb direction keeps the at-rest rules;
+    and Horowitz): while the reference moves, the viscous term and the Coulomb direction
+    take the model's xm', so the Coulomb term turns with the model at a reversal rather
+    than after the lagged, noisy measured velocity (config/hardware.yaml); in a hold (a
+    step's transient included: there the model's velocity runs far ahead of a
+    flow-limited piston, and F_v^ xm' overshot the bench plant's step by 0.32 mm against
+    0.07 mm) the measured velocity and the at-rest rules;
+  * ``rest_dither_amplitude`` / ``rest_dither_frequency``: a sinusoidal dither in fd while
+    the reference stands still and the model is at rest (from zero at each hold; not in
+    fd_dot), against stick-slip hunting (config/stiction.yaml);
+  * ``rest_error_filter``: a first-order low-pass on the e of the at-rest direction;
   * ``freeze_adaptation`` (and a hold the node uses while its input is stale).
 - ``coulomb_model = symmetric``: one Coulomb parameter Fc^ sgn(x') (adapted with
   gamma2), the ablation of section 4; it is reported in both fcpos_hat and
@@ -328,13 +334,14 @@ class MracController:
         e1 = ed + p.eta * e
         if p.extended:
             self._update_moving(dt, xdot, xmd, r_held)
-        # the velocity of the friction regressor: the measured one, or the model's
-        # (friction_regressor 'model', desired compensation; the Coulomb direction from it
-        # only while the reference moves, in a hold from the at-rest rules)
+        # the velocity of the friction regressor: the measured one, or while the reference
+        # moves the model's (friction_regressor 'model', desired compensation); in a hold
+        # the measured one and the at-rest rules either way
         e_rest = self._rest_error_input(dt, e) if p.extended else e
         desired = p.extended and p.friction_regressor == 'model'
-        v_reg = xmd if desired else xdot
+        v_reg = xdot
         if desired and not r_held and abs(xmd) >= p.rest_velocity:
+            v_reg = xmd
             s1, s2 = (1.0, 0.0) if xmd > 0.0 else (0.0, -1.0)
         else:
             s1, s2 = self.regressor(xdot, e_rest, self.moving)

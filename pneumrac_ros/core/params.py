@@ -491,11 +491,11 @@ MRAC_PARAMS = [
        'loop with 2-3 ms of loop delay)', ''),
     _p('friction_regressor', 'measured', "Extended: the velocity of the friction terms of Eq. 20 "
        "and Eq. 36. 'measured': the measured x', as the paper; 'model' (desired compensation): "
-       "the viscous term on the model's xm', and while the reference moves (and |xm'| >= "
-       'rest_velocity) the Coulomb direction from the sign of xm\' too, free of the sensor '
-       "noise and of the loop's lag (the Coulomb term turns with the model at a reversal, not "
-       'a few ms after the piston); in a hold the at-rest rules set the Coulomb direction '
-       'either way', '', choices=('measured', 'model')),
+       "while the reference moves (and |xm'| >= rest_velocity) the viscous term and the Coulomb "
+       "direction take the model's xm', free of the sensor noise and of the loop's lag (the "
+       'Coulomb term turns with the model at a reversal, not a few ms after the piston); in a '
+       "hold, a step's transient included, the measured x' and the at-rest rules as with "
+       "'measured'", '', choices=('measured', 'model')),
 ]
 
 REFERENCE_PARAMS = [
