@@ -149,7 +149,10 @@ def test_kill_9_of_a_controller_nulls_the_valve_and_a_restart_takes_over(udp_con
         x_before = _rows(collector, c.PLANT_TRUTH)[-1, 1]
         n_fd = len(collector.rows[c.FORCE_CMD])
         procs['mrac_controller'] = start_node('mrac_controller', files, endless, log_dir=tmp_path)
-        spin_until(executor, lambda: len(collector.rows[c.FORCE_CMD]) > n_fd + 1000, 60.0,
+        # (120 s: in two runs of the whole suite, one of them beside a CPU hog, this waited
+        # more than 60 s; the killed MRAC's ghost, a publisher of the same topic, stays in
+        # the graph until its lease ends, and the loop pauses for seconds meanwhile)
+        spin_until(executor, lambda: len(collector.rows[c.FORCE_CMD]) > n_fd + 1000, 120.0,
                    '1 s of the new MRAC')
         truth = _rows(collector, c.PLANT_TRUTH)
         # when the valve left null (the new MRAC's first commands may reach the force
