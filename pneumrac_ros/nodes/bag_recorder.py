@@ -56,6 +56,9 @@ PLANT_TOPICS = (c.STATE, c.PLANT_TRUTH)
 #: Published by the loop's other nodes, which are up before a lockstep plant's first step.
 LOOP_TOPICS = tuple(t for t in c.TOPICS if t not in PLANT_TOPICS)
 LOOP_CHECK_S = 0.05
+#: s after every loop topic has a matched publisher before the plant's topics are
+#: subscribed: the publishers' writers match this recorder's readers on their own discovery.
+LOOP_GRACE_S = 0.3
 
 
 def parse_topics(text):
@@ -149,6 +152,7 @@ class BagRecorder(Node):
             else:
                 self._subscribe(topic, name, msgtype)
         self._loop_wait = None
+        self._matched_at = None      # when every loop topic first had a matched publisher
         if self.deferred:
             self._loop_t0 = time.monotonic()
             self._loop_wait = self.create_timer(LOOP_CHECK_S, self._check_loop, clock=_steady())
@@ -259,9 +263,19 @@ class BagRecorder(Node):
         """
         unmatched = [t for t in LOOP_TOPICS if t in self.subs
                      and self.subs[t].get_publisher_count() == 0]
-        waited = time.monotonic() - self._loop_t0
+        now = time.monotonic()
+        waited = now - self._loop_t0
         if unmatched and waited < self.params['wait_for_loop_s']:
             return
+        if not unmatched:
+            # A subscription counts a publisher once it has matched the publisher's writer;
+            # the writer matches this reader when it discovers it in turn, a moment later,
+            # and sends it nothing before (CI: a bag without the first 74 valve commands
+            # the test's listener heard). LOOP_GRACE_S for the writers to catch up.
+            if self._matched_at is None:
+                self._matched_at = now
+            if now - self._matched_at < LOOP_GRACE_S:
+                return
         self._loop_wait.cancel()
         log = self.get_logger()
         if unmatched:
