@@ -9,7 +9,7 @@
 # low-pass (the steep at-rest term rings at ~40 Hz where the friction yields in pre-sliding).
 # On the README's tolerance plants (benchmarks/robustness.py --controllers
 # config/hardware.yaml config/stiction.yaml) holds under 0.05 mm on 50, 49 and 47 of 50
-# (seeds 1-3) and 0, 1 and 4 draws hunting, against 44, 45, 38 and 5, 5, 9 without.
+# (seeds 1-3) and 0, 1 and 3 draws hunting, against 43, 45, 40 and 5, 4, 11 without.
 # Not the default, because the dither wants every cycle on time: a late cycle (the device
 # keeps the last command) holds the valve at a dither peak: replayed late cycles
 # (benchmarks/late_cycles.py --params config/stiction.yaml) make 21 of 40 holds hunt with

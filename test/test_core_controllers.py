@@ -743,7 +743,8 @@ def test_stiction_overlay_turns_the_hold_rules_on_over_the_hardware_file():
     nothing else; config/hardware.yaml alone leaves them off and uses the desired
     compensation."""
     base = [P.config_path('paper.yaml'), P.scenario_path('step_60mm'), P.config_path('hardware.yaml')]
-    hw = P.load_params(base)['mrac_controller']
+    hw_all = P.load_params(base)
+    hw = hw_all['mrac_controller']
     st = P.load_params(base + [P.config_path('stiction.yaml')])
     assert (hw['friction_regressor'], hw['rest_dither_amplitude'], hw['rest_error_filter']) == \
         ('model', 0.0, 0.0)
@@ -751,8 +752,7 @@ def test_stiction_overlay_turns_the_hold_rules_on_over_the_hardware_file():
     assert changed == {'rest_dither_amplitude', 'rest_error_filter'}
     assert st['mrac_controller']['rest_dither_amplitude'] > 0.0
     MracController(st['mrac_controller'])          # accepted by the law
-    others = P.load_params(base)
-    assert all(st[n] == others[n] for n in st if n != 'mrac_controller')
+    assert all(st[n] == hw_all[n] for n in st if n != 'mrac_controller')
 
 
 def test_dissipative_projection_is_gamma_weighted():
